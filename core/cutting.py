@@ -1,0 +1,200 @@
+"""The optimal cutting plane of a seed point (the paper's section 3.1), vectorised over seeds.
+
+For a seed P with normal n, candidate planes pass through P and are slabs of thickness λ.
+Sweep 1 rotates a plane that contains the normal line about n in steps of θ over 180°;
+sweep 2 tilts the winner about n × n' in steps of θ, staying clear of the tangent plane.
+The "size" of a slice is the mean distance from its centre to its points, and the
+smallest slice wins. Candidates come from a ball of radius ρ around P; a slice that
+reaches the rim of the ball is not "closed" and the caller retries it with a larger ball.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import Callable
+
+import numpy as np
+
+from .neighbours import Grid, csr_rows
+
+MIN_MEMBERS = 8  # a slice with fewer points is a tangent-like sliver, not a cross-section
+_BUDGET = 1_500_000  # seeds x candidates x planes per batch: bounds temporary memory
+
+
+@dataclass(frozen=True)
+class Cuts:
+    """One optimal slice per seed (rows align with the seeds)."""
+
+    centre: np.ndarray  # (B,3) skeleton point
+    normal: np.ndarray  # (B,3) plane normal = local axis direction
+    radius: np.ndarray  # (B,) mean distance from the centre to the slice's points
+    extent: np.ndarray  # (B,) largest distance from the centre to a slice point
+    closed: np.ndarray  # (B,) bool: the slice lies well inside the search ball
+    valid: np.ndarray  # (B,) bool: enough points for a cross-section, not cut by a border
+    members: np.ndarray  # (B,) points in the slice
+
+
+def _frame(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors completing n to an orthonormal frame."""
+    helper = np.zeros_like(n)
+    helper[np.arange(len(n)), np.argmin(np.abs(n), axis=1)] = 1.0
+    u = np.cross(n, helper)
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    return u, np.cross(n, u)
+
+
+def _sizes(q: np.ndarray, mask: np.ndarray, rim: np.ndarray, border: np.ndarray, planes: np.ndarray,
+           half: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Paper's slice size for every (seed, plane): mean distance from the slice centre.
+
+    A slice that touches a `rim` point (near the edge of the search ball) or a `border`
+    point (the open border of the scan) is truncated: cut short, it looks smaller than any true cross-section,
+    which is what produces the paper's noise at open tube ends. Such slices only count
+    when every plane of the sweep is truncated.
+    """
+    # batched matrix products instead of (seed, plane, point, xyz) temporaries
+    d = np.matmul(q, planes.transpose(0, 2, 1)).transpose(0, 2, 1)  # (B,K,k)
+    member = (np.abs(d) < half) & mask[:, None, :]
+    count = member.sum(axis=2)
+    w = member.astype(np.float32)
+    centre = np.matmul(w, q) / np.maximum(count, 1)[..., None]  # (B,K,3)
+    q2 = np.einsum("bkc,bkc->bk", q, q)
+    c2 = np.einsum("bpc,bpc->bp", centre, centre)
+    qc = np.matmul(centre, q.transpose(0, 2, 1))  # (B,K,k)
+    dist = np.sqrt(np.maximum(q2[:, None, :] - 2.0 * qc + c2[:, :, None], 0.0))
+    size = np.einsum("bpk,bpk->bp", dist, w) / np.maximum(count, 1)
+    size = np.where(count >= MIN_MEMBERS, size, np.inf)
+    rim_cut = np.any(member & rim[:, None, :], axis=2)
+    border_cut = np.any(member & border[:, None, :], axis=2)
+    clear = np.isfinite(size) & ~rim_cut & ~border_cut
+    # every plane runs into the rim, but some only into the rim: the ball is too small
+    rim_only = np.isfinite(size) & rim_cut & ~border_cut
+    too_small = ~clear.any(axis=1) & rim_only.any(axis=1)
+    return np.where(clear, size, np.inf), clear.any(axis=1), too_small
+
+
+def _connected_from_seed(pts: np.ndarray, mask: np.ndarray, link: float) -> np.ndarray:
+    """Members reachable from column 0 (the seed) in steps shorter than `link`.
+
+    This is where we depart from the paper's min_D rotating-line split (section 3.2): a
+    plane that cuts two legs gives two rings, and keeping only the ring connected to the
+    seed subsumes the split without a per-shape min_D.
+    """
+    d2 = np.sum((pts[:, :, None, :] - pts[:, None, :, :]) ** 2, axis=3)
+    adj = (d2 < link * link) & mask[:, :, None] & mask[:, None, :]
+    reach = np.zeros(mask.shape, bool)
+    reach[:, 0] = True
+    for _ in range(mask.shape[1]):
+        grown = reach | np.any(adj & reach[:, None, :], axis=2)
+        if np.array_equal(grown, reach):
+            break
+        reach = grown
+    return reach
+
+
+def _centre(pts: np.ndarray, w: np.ndarray, e1: np.ndarray, e2: np.ndarray) -> np.ndarray:
+    """Slice centre robust to a missing arc: a least-squares circle in the plane, falling
+    back to the centroid where the fit is ill-posed (too few points, a straight arc)."""
+    count = np.maximum(w.sum(axis=1), 1.0)
+    centroid = np.einsum("bk,bkc->bc", w, pts) / count[:, None]
+    x = np.einsum("bkc,bc->bk", pts, e1)
+    y = np.einsum("bkc,bc->bk", pts, e2)
+    a = np.stack([x, y, np.ones_like(x)], axis=2) * w[..., None]
+    rhs = (x * x + y * y) * w
+    ata = np.einsum("bki,bkj->bij", a, a)
+    atb = np.einsum("bki,bk->bi", a, rhs)
+    det = np.linalg.det(ata)
+    ok = np.abs(det) > 1e-12 * np.maximum(np.einsum("bii->b", ata), 1e-30) ** 3
+    sol = np.zeros((len(w), 3))
+    if ok.any():
+        sol[ok] = np.linalg.solve(ata[ok], atb[ok][..., None])[..., 0]
+    cx, cy = sol[:, 0] / 2.0, sol[:, 1] / 2.0
+    fitted = cx[:, None] * e1 + cy[:, None] * e2
+    # the plane offset of the slab's points is kept from the centroid
+    normal = np.cross(e1, e2)
+    fitted += np.einsum("bc,bc->b", centroid, normal)[:, None] * normal
+    spread = np.einsum("bk,bk->b", w, np.linalg.norm(pts - centroid[:, None], axis=2)) / count
+    sane = ok & np.all(np.isfinite(fitted), axis=1)
+    sane &= np.linalg.norm(fitted - centroid, axis=1) < 0.75 * spread
+    return np.where(sane[:, None], fitted, centroid)
+
+
+def optimal_cuts(
+    grid: Grid,
+    border: np.ndarray,
+    seeds: np.ndarray,
+    normals: np.ndarray,
+    rho: float,
+    thickness: float,
+    angle_step: float,
+    link: float,
+    check: Callable[[], None] | None = None,
+) -> Cuts:
+    """Optimal cutting planes for `seeds` among the points of `grid` within `rho`;
+    `border` flags the grid points on an open border of the scan."""
+    step = np.radians(angle_step)
+    alphas = np.arange(0.0, np.pi - 1e-9, step)
+    # tilt angles stop one step short of ±90°, where the plane would be the tangent plane
+    limit = np.pi / 2 - step + 1e-9
+    phis = np.arange(-np.pi / 2 + step, limit, step)
+    half = thickness / 2.0
+    out: dict[str, list[np.ndarray]] = {f.name: [] for f in fields(Cuts)}
+
+    ptr, idx = grid.radius(seeds, rho)
+    counts = np.diff(ptr)
+    per_seed = (int(np.median(counts)) if len(counts) else 0) + 1
+    batch = max(8, _BUDGET // max(per_seed * max(len(alphas), len(phis)), 1))
+    for lo in range(0, len(seeds), batch):
+        if check is not None:
+            check()
+        hi = min(lo + batch, len(seeds))
+        p = seeds[lo:hi]
+        n = normals[lo:hi] / np.linalg.norm(normals[lo:hi], axis=1, keepdims=True)
+        sub_ptr = ptr[lo : hi + 1] - ptr[lo]
+        sub_idx = idx[ptr[lo] : ptr[hi]]
+        width = int(np.diff(sub_ptr).max(initial=0)) + 1
+        rows = csr_rows(sub_ptr)
+        cols = 1 + np.arange(len(sub_idx)) - sub_ptr[rows]
+        q = np.zeros((hi - lo, width, 3), np.float32)  # column 0 is the seed itself
+        mask = np.zeros((hi - lo, width), bool)
+        mask[:, 0] = True
+        q[rows, cols] = grid.points[sub_idx] - p[rows]
+        mask[rows, cols] = True
+        on_border = np.zeros((hi - lo, width), bool)
+        on_border[rows, cols] = border[sub_idx]
+        rim = np.einsum("bkc,bkc->bk", q, q) > (0.9 * rho) ** 2
+
+        u, v = _frame(n)
+        planes1 = np.cos(alphas)[None, :, None] * u[:, None] + np.sin(alphas)[None, :, None] * v[:, None]
+        s1, clear1, small1 = _sizes(q, mask, rim, on_border, planes1.astype(np.float32), half)
+        best1 = planes1[np.arange(hi - lo), np.argmin(s1, axis=1)]
+        planes2 = np.cos(phis)[None, :, None] * best1[:, None] + np.sin(phis)[None, :, None] * n[:, None]
+        s2, clear2, small2 = _sizes(q, mask, rim, on_border, planes2.astype(np.float32), half)
+        m = planes2[np.arange(hi - lo), np.argmin(s2, axis=1)]
+
+        # the winning slice, reduced to the part connected to the seed
+        d = np.einsum("bkc,bc->bk", q, m.astype(np.float32))
+        member = (np.abs(d) < half) & mask
+        mwidth = int(member.sum(axis=1).max())
+        order = np.argsort(~member, axis=1, kind="stable")[:, :mwidth]  # members first, seed first
+        pts = np.take_along_axis(q, order[..., None], axis=1).astype(np.float64)
+        pmask = np.take_along_axis(member, order, axis=1)
+        conn = _connected_from_seed(pts, pmask, link)
+        w = conn.astype(np.float64)
+        e1, e2 = _frame(m)
+        centre_rel = _centre(pts, w, e1, e2)
+        dist_c = np.linalg.norm(pts - centre_rel[:, None], axis=2)
+        count = conn.sum(axis=1)
+        radius = np.sum(dist_c * w, axis=1) / np.maximum(count, 1)
+        extent = np.max(np.where(conn, dist_c, 0.0), axis=1)
+        reach = np.max(np.where(conn, np.linalg.norm(pts, axis=2), 0.0), axis=1)
+        out["centre"].append(p + centre_rel)
+        out["normal"].append(m)
+        out["radius"].append(radius)
+        out["extent"].append(extent)
+        out["closed"].append((reach < 0.85 * rho) & ~(small1 | small2))
+        out["valid"].append((count >= MIN_MEMBERS) & clear1 & clear2)
+        out["members"].append(count)
+    if not out["centre"]:
+        return Cuts(*(np.zeros((0, 3) if f.name in ("centre", "normal") else 0) for f in fields(Cuts)))
+    return Cuts(**{k: np.concatenate(v) for k, v in out.items()})

@@ -1,0 +1,298 @@
+"""Skeleton points -> a clean curve-skeleton tree.
+
+The paper joins skeleton points with a minimum spanning tree and leaves the rest open.
+Here: slice centres are clustered into nodes; two nodes may be joined only if their
+slices share scan points (so two legs that touch in space but not on the surface are
+never joined); the MST of that graph is pruned of noise twigs, junction scatter is
+collapsed into one joint, chains are smoothed, and tips are trimmed and extended to the
+end of the shape, where slices stop being cross-sections.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .neighbours import Grid, csr_rows
+from .sampling import voxel_keys
+
+
+@dataclass(frozen=True)
+class Tree:
+    nodes: np.ndarray  # (M,3)
+    edges: np.ndarray  # (E,2)
+    radius: np.ndarray  # (M,)
+
+
+# ----------------------------------------------------------------------------- nodes
+
+
+def cluster_centres(centre: np.ndarray, radius: np.ndarray, level: np.ndarray, spacing: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Slice centres grouped per level into cells of 1.5 level spacings (about half a
+    local radius): node positions, node radii and the node of every slice."""
+    keys = np.empty(len(centre), np.int64)
+    offset = 0
+    for lv in np.unique(level):
+        sel = level == lv
+        k = voxel_keys(centre[sel], 1.5 * spacing[lv])
+        _, inv = np.unique(k, return_inverse=True)
+        keys[sel] = inv.ravel() + offset
+        offset += int(inv.max()) + 1
+    _, node_of = np.unique(keys, return_inverse=True)
+    node_of = node_of.ravel()
+    count = np.bincount(node_of)
+    pos = np.zeros((len(count), 3))
+    np.add.at(pos, node_of, centre)
+    pos /= count[:, None]
+    rad = np.bincount(node_of, weights=radius) / count
+    return pos, rad, node_of
+
+
+def shared_point_edges(node_of_slice: np.ndarray, member_ptr: np.ndarray, member_idx: np.ndarray, n_points: int) -> np.ndarray:
+    """Pairs of nodes whose slices share at least one point."""
+    slice_of = csr_rows(member_ptr)
+    node = node_of_slice[slice_of]
+    pairs = np.unique(np.stack([member_idx, node], axis=1), axis=0)  # (point, node) sorted
+    pt, nd = pairs[:, 0], pairs[:, 1]
+    out = []
+    for o in range(1, 64):
+        same = pt[o:] == pt[:-o]
+        if not same.any():
+            break
+        out.append(np.stack([nd[:-o][same], nd[o:][same]], axis=1))
+    if not out:
+        return np.zeros((0, 2), np.int64)
+    return np.unique(np.sort(np.concatenate(out), axis=1), axis=0)
+
+
+# ----------------------------------------------------------------------------- tree
+
+
+def minimum_spanning_forest(pos: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """Kruskal over the candidate edges, Euclidean weights: one tree per connected part."""
+    w = np.linalg.norm(pos[edges[:, 0]] - pos[edges[:, 1]], axis=1)
+    parent = list(range(len(pos)))
+
+    def find(a: int) -> int:
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    keep = []
+    for e in np.argsort(w, kind="stable"):
+        a, b = find(int(edges[e, 0])), find(int(edges[e, 1]))
+        if a != b:
+            parent[a] = b
+            keep.append(e)
+    return edges[np.array(keep, np.int64)] if keep else np.zeros((0, 2), np.int64)
+
+
+def _adjacency(n: int, edges: np.ndarray) -> list[set[int]]:
+    adj: list[set[int]] = [set() for _ in range(n)]
+    for a, b in edges.tolist():
+        adj[a].add(b)
+        adj[b].add(a)
+    return adj
+
+
+def _walk(adj: list[set[int]], start: int, nxt: int) -> list[int]:
+    """Nodes from `start` through `nxt` up to the next node whose degree is not 2."""
+    path = [start, nxt]
+    while len(adj[path[-1]]) == 2:
+        a, b = adj[path[-1]]
+        step = a if a != path[-2] else b
+        if step == start:  # a loop (cannot happen in a tree, kept safe)
+            break
+        path.append(step)
+    return path
+
+
+def _length(pos: np.ndarray, path: list[int]) -> float:
+    p = pos[path]
+    return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum())
+
+
+def prune_twigs(pos: np.ndarray, rad: np.ndarray, adj: list[set[int]], factor: float) -> None:
+    """Remove end chains shorter than `factor` radii of the junction they hang from, the
+    shortest first, until none is left."""
+    while True:
+        twigs = []
+        for leaf in range(len(adj)):
+            if len(adj[leaf]) != 1:
+                continue
+            path = _walk(adj, leaf, next(iter(adj[leaf])))
+            joint = path[-1]
+            if len(adj[joint]) < 3:
+                continue  # a whole chain, not a twig
+            length = _length(pos, path)
+            if length < factor * rad[joint]:
+                twigs.append((length, path))
+        if not twigs:
+            return
+        twigs.sort(key=lambda t: t[0])
+        removed = set()
+        for _, path in twigs:
+            joint = path[-1]
+            if joint in removed or len(adj[joint]) < 3 or any(p in removed for p in path[:-1]):
+                continue
+            for a, b in zip(path[:-1], path[1:]):
+                adj[a].discard(b)
+                adj[b].discard(a)
+            removed.update(path[:-1])
+
+
+def collapse_junctions(pos: np.ndarray, rad: np.ndarray, adj: list[set[int]], factor: float) -> None:
+    """Junctions joined by a chain shorter than `factor` local radii are one joint: the
+    chain is contracted into its first junction, placed at the chain's middle."""
+    changed = True
+    while changed:
+        changed = False
+        for j in range(len(adj)):
+            if len(adj[j]) < 3:
+                continue
+            for nb in list(adj[j]):
+                path = _walk(adj, j, nb)
+                other = path[-1]
+                if other == j or len(adj[other]) < 3:
+                    continue
+                if _length(pos, path) >= factor * max(rad[j], rad[other]):
+                    continue
+                pos[j] = pos[path].mean(axis=0)
+                rad[j] = max(rad[j], rad[other])
+                for p in path[1:]:
+                    for q in list(adj[p]):
+                        adj[q].discard(p)
+                        if q != j and q not in path:
+                            adj[q].add(j)
+                            adj[j].add(q)
+                    adj[p].clear()
+                adj[j].discard(j)
+                changed = True
+                break
+            if changed:
+                break
+
+
+def chains(adj: list[set[int]]) -> list[list[int]]:
+    """The tree cut at every node whose degree is not 2, each chain once."""
+    seen: set[tuple[int, int]] = set()
+    out = []
+    for s in range(len(adj)):
+        if len(adj[s]) in (0, 2):
+            continue
+        for nb in adj[s]:
+            if (s, nb) in seen:
+                continue
+            path = _walk(adj, s, nb)
+            seen.add((path[-1], path[-2]))
+            seen.add((s, nb))
+            out.append(path)
+    return out
+
+
+# ----------------------------------------------------------------------------- chains
+
+
+def _resample(p: np.ndarray, r: np.ndarray, step: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+    seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    total = s[-1]
+    n = max(int(np.ceil(total / max(float(np.mean(step)), 1e-12))), 1)
+    t = np.linspace(0.0, total, n + 1)
+    return (np.stack([np.interp(t, s, p[:, i]) for i in range(3)], axis=1), np.interp(t, s, r))
+
+
+def _smooth(p: np.ndarray, passes: int) -> np.ndarray:
+    p = p.copy()
+    for _ in range(passes):
+        p[1:-1] = 0.5 * p[1:-1] + 0.25 * (p[:-2] + p[2:])
+    return p
+
+
+def _tip(points: np.ndarray, tip: np.ndarray, inner: np.ndarray, r: float) -> np.ndarray:
+    """Where the shape ends beyond `tip`, along the direction `inner` -> `tip`."""
+    d = tip - inner
+    d /= max(np.linalg.norm(d), 1e-12)
+    rel = points - tip
+    along = rel @ d
+    lateral = np.linalg.norm(rel - along[:, None] * d, axis=1)
+    near = (along > -r) & (lateral < 1.25 * r) & (along < 6.0 * r)
+    if not near.any():
+        return tip
+    reach = float(np.percentile(along[near], 99.5))
+    return tip + max(reach, 0.0) * d
+
+
+def build_tree(slice_centre: np.ndarray, slice_radius: np.ndarray, slice_level: np.ndarray,
+               spacing: np.ndarray, member_ptr: np.ndarray, member_idx: np.ndarray,
+               points: np.ndarray, prune: float, merge: float, smooth: int) -> Tree:
+    """The whole graph stage. `points` are the level-0 representatives the members index."""
+    pos, rad, node_of = cluster_centres(slice_centre, slice_radius, slice_level, spacing)
+    cand = shared_point_edges(node_of, member_ptr, member_idx, len(points))
+    mst = minimum_spanning_forest(pos, cand)
+    adj = _adjacency(len(pos), mst)
+    prune_twigs(pos, rad, adj, prune)
+    collapse_junctions(pos, rad, adj, merge)
+    prune_twigs(pos, rad, adj, prune)
+
+    # rebuild as resampled, smoothed chains; key nodes (ends, junctions) are shared
+    key_id: dict[int, int] = {}
+    out_p: list[np.ndarray] = []
+    out_r: list[float] = []
+    out_e: list[tuple[int, int]] = []
+
+    def key(n: int, p: np.ndarray, r: float) -> int:
+        if n not in key_id:
+            key_id[n] = len(out_p)
+            out_p.append(p)
+            out_r.append(r)
+        return key_id[n]
+
+    cgrid = Grid(points, max(float(spacing[0]) * 2.0, 1e-12))
+    for path in chains(adj):
+        p = pos[path].copy()
+        r = rad[path].copy()
+        step = 0.5 * r.mean()
+        p, r = _resample(p, r, step)
+        for end in (0, -1):
+            n = path[0] if end == 0 else path[-1]
+            if len(adj[n]) != 1 or len(p) < 3:
+                continue
+            # slices near a tip are no longer cross-sections: trim one radius, then extend
+            s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+            if end == -1:
+                s = s[-1] - s
+            keep = s >= min(r[end], 0.3 * s.max())
+            if keep.sum() >= 2:
+                p, r = p[keep], r[keep]
+            tip = p[end]
+            inner = p[1] if end == 0 else p[-2]
+            back = p[min(3, len(p) - 1)] if end == 0 else p[max(-4, -len(p))]
+            near_i = cgrid.radius(tip[None], 6.0 * r[end])[1]
+            new_tip = _tip(points[near_i], tip, back if np.linalg.norm(tip - back) > 0 else inner, float(r[end]))
+            if end == 0:
+                p = np.vstack([new_tip, p])
+                r = np.concatenate([[r[0]], r])
+            else:
+                p = np.vstack([p, new_tip])
+                r = np.concatenate([r, [r[-1]]])
+        p = _smooth(p, smooth) if len(p) > 2 else p
+        p, r = _resample(p, r, step)
+        a = key(path[0], p[0], float(r[0]))
+        b = key(path[-1], p[-1], float(r[-1]))
+        if len(adj[path[0]]) == 1:
+            out_p[a] = p[0]
+        if len(adj[path[-1]]) == 1:
+            out_p[b] = p[-1]
+        prev = a
+        for i in range(1, len(p) - 1):
+            out_p.append(p[i])
+            out_r.append(float(r[i]))
+            out_e.append((prev, len(out_p) - 1))
+            prev = len(out_p) - 1
+        out_e.append((prev, b))
+    if not out_p:  # a single cluster: one node
+        return Tree(pos[:1], np.zeros((0, 2), np.int64), rad[:1])
+    return Tree(np.array(out_p), np.array(out_e, np.int64).reshape(-1, 2), np.array(out_r))

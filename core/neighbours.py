@@ -1,0 +1,141 @@
+"""One spatial index for every stage: a uniform grid over sorted cell keys (numpy only).
+
+Queries gather the candidates of the cells around each query point as flat arrays, so a
+chunk of queries is answered with a handful of vectorised numpy calls and no Python loop
+per point. Results come back as CSR arrays (ptr, idx), which keeps memory linear in N.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+_CHUNK = 4096  # queries per vectorised batch: bounds the temporary candidate arrays
+
+
+class Grid:
+    """Points bucketed into cubic cells of side `cell`."""
+
+    def __init__(self, points: np.ndarray, cell: float):
+        self.points = np.ascontiguousarray(points, dtype=np.float64)
+        self.cell = float(cell)
+        self.origin = self.points.min(axis=0) - self.cell
+        ijk = self._cell_of(self.points)
+        self.dims = ijk.max(axis=0) + 2
+        keys = self._key(ijk)
+        self.order = np.argsort(keys, kind="stable")
+        sorted_keys = keys[self.order]
+        self.keys, self.starts, self.counts = np.unique(
+            sorted_keys, return_index=True, return_counts=True
+        )
+        self._coarser: dict[int, Grid] = {}
+
+    def _for_radius(self, radius: float) -> Grid:
+        """This grid, or a coarser one over the same points when a query would scan many
+        (mostly empty) cells: indices stay valid since the points are the same."""
+        factor = 1
+        while radius / (self.cell * factor) > 2.0:
+            factor *= 2
+        if factor == 1:
+            return self
+        if factor not in self._coarser:
+            self._coarser[factor] = Grid(self.points, self.cell * factor)
+        return self._coarser[factor]
+
+    def _cell_of(self, p: np.ndarray) -> np.ndarray:
+        return np.floor((p - self.origin) / self.cell).astype(np.int64)
+
+    def _key(self, ijk: np.ndarray) -> np.ndarray:
+        d = self.dims
+        return (ijk[..., 0] * d[1] + ijk[..., 1]) * d[2] + ijk[..., 2]
+
+    def _candidates(self, q: np.ndarray, reach: int) -> tuple[np.ndarray, np.ndarray]:
+        """Flat (query row, point index) pairs for every point in the cells within `reach`."""
+        r = np.arange(-reach, reach + 1)
+        offsets = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)
+        ijk = self._cell_of(q)[:, None, :] + offsets[None, :, :]
+        inside = np.all((ijk >= 0) & (ijk < self.dims), axis=-1)
+        keys = self._key(np.clip(ijk, 0, self.dims - 1))
+        pos = np.searchsorted(self.keys, keys)
+        pos = np.minimum(pos, len(self.keys) - 1)
+        found = inside & (self.keys[pos] == keys)
+        counts = np.where(found, self.counts[pos], 0).ravel()
+        starts = np.where(found, self.starts[pos], 0).ravel()
+        total = int(counts.sum())
+        rows = np.repeat(np.repeat(np.arange(len(q)), offsets.shape[0]), counts)
+        # position inside each cell run: arange(total) minus the run's first flat position
+        run_first = np.repeat(np.cumsum(counts) - counts, counts)
+        within = np.arange(total) - run_first
+        idx = self.order[np.repeat(starts, counts) + within]
+        return rows, idx
+
+    def radius(self, queries: np.ndarray, radius: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """All points within `radius` (scalar or per query) of each query, as CSR (ptr, idx)."""
+        queries = np.asarray(queries, dtype=np.float64)
+        rad = np.broadcast_to(np.asarray(radius, dtype=np.float64), (len(queries),))
+        if len(rad) and rad.max() > 2.0 * self.cell:
+            return self._for_radius(float(rad.max()))._radius(queries, rad)
+        return self._radius(queries, rad)
+
+    def _radius(self, queries: np.ndarray, rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        ptr_parts, idx_parts = [np.zeros(1, np.int64)], []
+        offset = 0
+        reach = int(np.ceil(rad.max() / self.cell)) if len(rad) else 0
+        # candidates per query ~ cells scanned x points per cell: keep a batch near 4M
+        per_query = (2 * reach + 1) ** 3 * max(1.0, len(self.points) / len(self.keys))
+        chunk = int(max(1, min(_CHUNK, 4_000_000 // per_query)))
+        for lo in range(0, len(queries), chunk):
+            q = queries[lo : lo + chunk]
+            rq = rad[lo : lo + chunk]
+            rows, idx = self._candidates(q, reach)
+            d2 = np.sum((self.points[idx] - q[rows]) ** 2, axis=1)
+            keep = d2 <= rq[rows] ** 2
+            rows, idx = rows[keep], idx[keep]
+            counts = np.bincount(rows, minlength=len(q))
+            ptr_parts.append(offset + np.cumsum(counts))
+            offset += int(counts.sum())
+            idx_parts.append(idx)
+        idx = np.concatenate(idx_parts) if idx_parts else np.zeros(0, np.int64)
+        return np.concatenate(ptr_parts), idx
+
+    def knn(self, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """The k nearest points of each query (sorted, the query itself included when it is
+        one of the points): indices (Q,k) and distances (Q,k)."""
+        queries = np.asarray(queries, dtype=np.float64)
+        k = min(k, len(self.points))
+        out_i = np.empty((len(queries), k), np.int64)
+        out_d = np.empty((len(queries), k), np.float64)
+        for lo in range(0, len(queries), _CHUNK):
+            q = queries[lo : lo + _CHUNK]
+            todo = np.arange(len(q))
+            reach = 1
+            while len(todo):
+                rows, idx = self._candidates(q[todo], reach)
+                counts = np.bincount(rows, minlength=len(todo))
+                d2 = np.sum((self.points[idx] - q[todo][rows]) ** 2, axis=1)
+                width = int(counts.max()) if len(counts) else 0
+                pad = np.full((len(todo), max(width, k)), np.inf)
+                col = np.arange(len(rows)) - np.repeat(np.cumsum(counts) - counts, counts)
+                pad[rows, col] = d2
+                padi = np.zeros(pad.shape, np.int64)
+                padi[rows, col] = idx
+                part = np.argpartition(pad, k - 1, axis=1)[:, :k]
+                pd = np.take_along_axis(pad, part, axis=1)
+                order = np.argsort(pd, axis=1)
+                part = np.take_along_axis(part, order, axis=1)
+                pd = np.take_along_axis(pd, order, axis=1)
+                # answered once the k-th distance is inside the scanned cube of cells
+                cell_lo = self.origin + (self._cell_of(q[todo]) - reach) * self.cell
+                cell_hi = cell_lo + (2 * reach + 1) * self.cell
+                margin = np.minimum(q[todo] - cell_lo, cell_hi - q[todo]).min(axis=1)
+                ok = (pd[:, -1] <= margin**2) | (counts >= len(self.points))
+                rows_ok = todo[ok]
+                out_i[lo + rows_ok] = np.take_along_axis(padi, part, axis=1)[ok]
+                out_d[lo + rows_ok] = np.sqrt(pd[ok])
+                todo = todo[~ok]
+                reach += 1
+        return out_i, out_d
+
+
+def csr_rows(ptr: np.ndarray) -> np.ndarray:
+    """Row index of every entry of a CSR structure."""
+    return np.repeat(np.arange(len(ptr) - 1), np.diff(ptr))

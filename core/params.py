@@ -1,0 +1,44 @@
+"""Parameters of the skeleton extractor. Every default is derived from the cloud itself;
+any value set here overrides the derived one."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .errors import SliceRigError
+
+
+@dataclass(frozen=True)
+class SkeletonParams:
+    # thickness λ of a cutting slab, in scene units; None: 1.5 x the local sample spacing
+    thickness: float | None = None
+    # angle step θ of both sweeps, in degrees (the paper uses 5-10)
+    angle_step: float = 5.0
+    # neighbours for normals and border detection
+    neighbours: int = 16
+    # radius of the search ball around a seed, in local radii (must hold a whole ring)
+    ball: float = 3.5
+    # distance between seed points, in local radii
+    seed_spacing: float = 0.5
+    # twigs shorter than this many junction radii are noise and get pruned
+    prune: float = 1.6
+    # junctions closer than this many local radii are one joint
+    merge: float = 1.2
+    # Laplacian smoothing passes along each chain
+    smooth: int = 12
+    # the planes are evaluated on at most this many representative points
+    max_points: int = 40_000
+
+    def check(self) -> None:
+        if self.thickness is not None and not self.thickness > 0:
+            raise SliceRigError(f"Slab thickness must be positive (got {self.thickness}); leave it unset for automatic.")
+        if not 0.5 <= self.angle_step <= 30:
+            raise SliceRigError(f"Angle step must be between 0.5 and 30 degrees (got {self.angle_step}).")
+        if self.neighbours < 6:
+            raise SliceRigError(f"Use at least 6 neighbours for normals (got {self.neighbours}).")
+        if not 2.2 <= self.ball <= 12:
+            raise SliceRigError(f"Search ball must be 2.2 to 12 local radii (got {self.ball}): smaller cannot hold a whole cross-section.")
+        if not 0.1 <= self.seed_spacing <= 3:
+            raise SliceRigError(f"Seed spacing must be 0.1 to 3 local radii (got {self.seed_spacing}).")
+        if self.max_points < 2000:
+            raise SliceRigError(f"Evaluate planes on at least 2000 points (got {self.max_points}).")

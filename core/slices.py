@@ -1,0 +1,164 @@
+"""Seeds, their optimal slices at the scale that fits them, and the points of each slice.
+
+The local radius is estimated first, coarse to fine: the coarsest level is sliced with
+balls grown until every slice closes; that radius field sends every region to the level
+whose spacing fits it. A slice that still reaches the rim of its ball is retried one
+level coarser with a ball twice as large.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import Callable
+
+import numpy as np
+
+from .cutting import MIN_MEMBERS, Cuts, optimal_cuts
+from .errors import SliceRigError
+from .levels import Level
+from .neighbours import Grid, csr_rows
+from .params import SkeletonParams
+
+
+_COARSE_POINTS = 2500  # the radius estimate starts on a level this small
+_SPARSE_SEEDS = 600  # ... from about this many seeds
+
+
+@dataclass(frozen=True)
+class Slices:
+    centre: np.ndarray  # (S,3)
+    normal: np.ndarray  # (S,3)
+    radius: np.ndarray  # (S,)
+    level: np.ndarray  # (S,) pyramid level the slice was evaluated on
+    # members among the level-0 representatives, CSR
+    member_ptr: np.ndarray  # (S+1,)
+    member_idx: np.ndarray  # (K,)
+
+
+def _level_for(radius: np.ndarray, levels: list[Level]) -> np.ndarray:
+    """The finest level whose spacing is at least a quarter of the radius."""
+    h0 = levels[0].spacing
+    lv = np.ceil(np.log2(np.maximum(radius, 1e-300) / (4.0 * h0)))
+    return np.clip(lv, 0, len(levels) - 1).astype(np.int64)
+
+
+def _cut_with_retries(levels: list[Level], params: SkeletonParams, seeds: np.ndarray, normals: np.ndarray,
+                      level: np.ndarray, radius: np.ndarray, on_done: Callable[[int], None],
+                      check: Callable[[], None]) -> list[tuple[np.ndarray, Cuts, int]]:
+    """Cut every seed at its level; retry a slice that reaches the rim of its ball one
+    level coarser with twice the ball, and a closed slice with too few points one level
+    finer. Returns (seed ids, cuts, level) groups of accepted slices."""
+    level, radius = level.copy(), radius.copy()
+    accepted = []
+    pending = np.arange(len(seeds))
+    for _ in range(6):
+        if not len(pending):
+            break
+        retry = []
+        for lv in np.unique(level[pending]):
+            ids = pending[level[pending] == lv]
+            lvl = levels[lv]
+            lam = params.thickness if params.thickness is not None else 1.5 * lvl.spacing
+            rho = float(np.median(np.maximum(params.ball * radius[ids], 6.0 * lvl.spacing)))
+            cuts = optimal_cuts(lvl.grid, lvl.border, seeds[ids], normals[ids], rho, lam,
+                                params.angle_step, 2.0 * lvl.spacing, check)
+            ok = cuts.closed & cuts.valid
+            if ok.any():
+                accepted.append((ids[ok], _take(cuts, ok), int(lv)))
+            grow = ids[~cuts.closed & (level[ids] < len(levels) - 1)]
+            finer = ids[cuts.closed & ~cuts.valid & (cuts.members < 2 * MIN_MEMBERS) & (level[ids] > 0)]
+            radius[grow] = np.maximum(radius[grow], rho / params.ball) * 2.0
+            level[grow] += 1
+            radius[finer] *= 0.5
+            level[finer] -= 1
+            retry += [grow, finer]
+            on_done(int(ok.sum()))
+        pending = np.concatenate(retry)
+    return accepted
+
+
+def find_slices(levels: list[Level], params: SkeletonParams,
+                progress: Callable[[float, str], None], check: Callable[[], None]) -> Slices:
+    # 1. the local radius, from sparse seeds cut coarse to fine
+    coarse_lv = next((i for i, lv in enumerate(levels) if len(lv.points) <= _COARSE_POINTS), len(levels) - 1)
+    sparse_lv = next((i for i, lv in enumerate(levels) if len(lv.points) <= _SPARSE_SEEDS), len(levels) - 1)
+    sparse = levels[sparse_lv]
+    progress(0.05, "estimating local radius")
+    start_lv = np.full(len(sparse.points), coarse_lv)
+    start_r = np.full(len(sparse.points), 6.0 * levels[coarse_lv].spacing / params.ball)
+    found = _cut_with_retries(levels, params, sparse.points, sparse.normals, start_lv, start_r,
+                              lambda n: None, check)
+    base = levels[0]
+    if found:
+        at = np.concatenate([sparse.points[i] for i, _, _ in found])
+        rad = np.concatenate([c.radius for _, c, _ in found])
+        nb, _ = Grid(at, 2.0 * sparse.spacing).knn(base.points, min(3, len(at)))
+        r0 = np.median(rad[nb], axis=1)
+    else:
+        r0 = np.full(len(base.points), levels[coarse_lv].spacing)
+    want = _level_for(r0 * params.seed_spacing / 0.5, levels)
+
+    # 2. seeds: the points of each level where that level fits the local radius
+    picks = [want[lv.base] == i for i, lv in enumerate(levels)]
+    seeds = np.concatenate([lv.points[p] for lv, p in zip(levels, picks)])
+    seed_n = np.concatenate([lv.normals[p] for lv, p in zip(levels, picks)])
+    seed_lv = np.concatenate([np.full(int(p.sum()), i) for i, p in enumerate(picks)])
+    seed_r = np.concatenate([r0[lv.base[p]] for lv, p in zip(levels, picks)])
+    done = [0]
+
+    def on_done(n: int) -> None:
+        done[0] += n
+        progress(0.1 + 0.6 * min(done[0] / max(len(seeds), 1), 1.0), f"cutting planes: {done[0]} slices")
+
+    accepted = _cut_with_retries(levels, params, seeds, seed_n, seed_lv, seed_r, on_done, check)
+    if not accepted:
+        raise SliceRigError("No cross-section closed around any seed: the shape is not tubular at any scale "
+                            "the points resolve. Check that the object is a scan of a body, limb or pipe.")
+    centre = np.concatenate([c.centre for _, c, _ in accepted])
+    normal = np.concatenate([c.normal for _, c, _ in accepted])
+    radius = np.concatenate([c.radius for _, c, _ in accepted])
+    extent = np.concatenate([c.extent for _, c, _ in accepted])
+    level_of = np.concatenate([np.full(len(i), lv) for i, _, lv in accepted])
+    half = np.array([levels[lv].spacing for lv in level_of])
+    if params.thickness is not None:
+        half = np.maximum(half, params.thickness / 2.0)
+    progress(0.72, "collecting slice members")
+    ptr, idx = _members(base, centre, normal, extent, half, check)
+    return Slices(centre, normal, radius, level_of, ptr, idx)
+
+
+def _take(c: Cuts, keep: np.ndarray) -> Cuts:
+    return Cuts(*(getattr(c, f.name)[keep] for f in fields(Cuts)))
+
+
+def _members(base: Level, centre: np.ndarray, normal: np.ndarray, extent: np.ndarray,
+             half: np.ndarray, check: Callable[[], None]) -> tuple[np.ndarray, np.ndarray]:
+    """Level-0 points inside each slab (half-thickness `half`, radius 1.25 x the slice's
+    extent around its centre); every point in at least one slice (fallback: nearest centre)."""
+    order = np.argsort(extent)  # similar radii per batch keep the ball queries tight
+    chunk = 512
+    rows_all, idx_all = [], []
+    for lo in range(0, len(order), chunk):
+        check()
+        ids = order[lo : lo + chunk]
+        reach = 1.25 * extent[ids] + base.spacing
+        p, i = base.grid.radius(centre[ids], reach)
+        r = csr_rows(p)
+        d = np.einsum("kc,kc->k", base.points[i] - centre[ids][r], normal[ids][r])
+        keep = np.abs(d) <= half[ids][r]
+        rows_all.append(ids[r[keep]])
+        idx_all.append(i[keep])
+    rows = np.concatenate(rows_all)
+    idx = np.concatenate(idx_all)
+    covered = np.zeros(len(base.points), bool)
+    covered[idx] = True
+    lost = np.flatnonzero(~covered)
+    if len(lost):
+        cgrid = Grid(centre, max(float(np.median(extent)), base.spacing))
+        nearest, _ = cgrid.knn(base.points[lost], 1)
+        rows = np.concatenate([rows, nearest[:, 0]])
+        idx = np.concatenate([idx, lost])
+    order = np.lexsort((idx, rows))
+    rows, idx = rows[order], idx[order]
+    ptr = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=len(centre)))])
+    return ptr, idx
