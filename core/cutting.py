@@ -18,6 +18,8 @@ import numpy as np
 from .neighbours import Grid, csr_rows
 
 MIN_MEMBERS = 8  # a slice with fewer points is a tangent-like sliver, not a cross-section
+GRAZING = 0.6  # mean |normal . plane normal| above which a slice grazes the surface
+ALIGNED = 0.75  # cosine between P's normal line and P -> centre for a true cross-section
 _BUDGET = 1_500_000  # seeds x candidates x planes per batch: bounds temporary memory
 
 
@@ -32,6 +34,7 @@ class Cuts:
     closed: np.ndarray  # (B,) bool: the slice lies well inside the search ball
     valid: np.ndarray  # (B,) bool: enough points for a cross-section, not cut by a border
     members: np.ndarray  # (B,) points in the slice
+    resolved: np.ndarray  # (B,) bool: the ring is at least 1.5 level spacings in radius
 
 
 def _frame(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -43,8 +46,8 @@ def _frame(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return u, np.cross(n, u)
 
 
-def _sizes(q: np.ndarray, mask: np.ndarray, rim: np.ndarray, border: np.ndarray, planes: np.ndarray,
-           half: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _sizes(q: np.ndarray, qn: np.ndarray, mask: np.ndarray, rim: np.ndarray, border: np.ndarray,
+           planes: np.ndarray, half: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Paper's slice size for every (seed, plane): mean distance from the slice centre.
 
     A slice that touches a `rim` point (near the edge of the search ball) or a `border`
@@ -64,6 +67,9 @@ def _sizes(q: np.ndarray, mask: np.ndarray, rim: np.ndarray, border: np.ndarray,
     dist = np.sqrt(np.maximum(q2[:, None, :] - 2.0 * qc + c2[:, :, None], 0.0))
     size = np.einsum("bpk,bpk->bp", dist, w) / np.maximum(count, 1)
     size = np.where(count >= MIN_MEMBERS, size, np.inf)
+    facing = np.abs(np.matmul(qn, planes.transpose(0, 2, 1))).transpose(0, 2, 1)  # (B,K,k)
+    grazing = np.einsum("bpk,bpk->bp", facing, w) > GRAZING * np.maximum(count, 1)
+    size = np.where(grazing, np.inf, size)
     rim_cut = np.any(member & rim[:, None, :], axis=2)
     border_cut = np.any(member & border[:, None, :], axis=2)
     clear = np.isfinite(size) & ~rim_cut & ~border_cut
@@ -121,6 +127,7 @@ def _centre(pts: np.ndarray, w: np.ndarray, e1: np.ndarray, e2: np.ndarray) -> n
 
 def optimal_cuts(
     grid: Grid,
+    grid_normals: np.ndarray,
     border: np.ndarray,
     seeds: np.ndarray,
     normals: np.ndarray,
@@ -131,7 +138,8 @@ def optimal_cuts(
     check: Callable[[], None] | None = None,
 ) -> Cuts:
     """Optimal cutting planes for `seeds` among the points of `grid` within `rho`;
-    `border` flags the grid points on an open border of the scan."""
+    `grid_normals` are their unoriented normals and `border` flags the grid points on an
+    open border of the scan."""
     step = np.radians(angle_step)
     alphas = np.arange(0.0, np.pi - 1e-9, step)
     # tilt angles stop one step short of ±90°, where the plane would be the tangent plane
@@ -160,16 +168,19 @@ def optimal_cuts(
         mask[:, 0] = True
         q[rows, cols] = grid.points[sub_idx] - p[rows]
         mask[rows, cols] = True
+        qn = np.zeros((hi - lo, width, 3), np.float32)
+        qn[:, 0] = n
+        qn[rows, cols] = grid_normals[sub_idx]
         on_border = np.zeros((hi - lo, width), bool)
         on_border[rows, cols] = border[sub_idx]
         rim = np.einsum("bkc,bkc->bk", q, q) > (0.9 * rho) ** 2
 
         u, v = _frame(n)
         planes1 = np.cos(alphas)[None, :, None] * u[:, None] + np.sin(alphas)[None, :, None] * v[:, None]
-        s1, clear1, small1 = _sizes(q, mask, rim, on_border, planes1.astype(np.float32), half)
+        s1, clear1, small1 = _sizes(q, qn, mask, rim, on_border, planes1.astype(np.float32), half)
         best1 = planes1[np.arange(hi - lo), np.argmin(s1, axis=1)]
         planes2 = np.cos(phis)[None, :, None] * best1[:, None] + np.sin(phis)[None, :, None] * n[:, None]
-        s2, clear2, small2 = _sizes(q, mask, rim, on_border, planes2.astype(np.float32), half)
+        s2, clear2, small2 = _sizes(q, qn, mask, rim, on_border, planes2.astype(np.float32), half)
         m = planes2[np.arange(hi - lo), np.argmin(s2, axis=1)]
 
         # the winning slice, reduced to the part connected to the seed
@@ -193,7 +204,12 @@ def optimal_cuts(
         out["radius"].append(radius)
         out["extent"].append(extent)
         out["closed"].append((reach < 0.85 * rho) & ~(small1 | small2))
-        out["valid"].append((count >= MIN_MEMBERS) & clear1 & clear2)
+        # a ring of fewer than ~10 points (radius under 1.5 spacings) is not resolved
+        resolved = (count >= MIN_MEMBERS) & (radius >= 1.5 * link / 2.0)
+        # a cross-section through P has its centre straight inside, along P's normal line
+        inward = np.abs(np.einsum("bc,bc->b", centre_rel, n)) > ALIGNED * np.linalg.norm(centre_rel, axis=1)
+        out["valid"].append(resolved & inward & clear1 & clear2)
+        out["resolved"].append(radius >= 1.5 * link / 2.0)
         out["members"].append(count)
     if not out["centre"]:
         return Cuts(*(np.zeros((0, 3) if f.name in ("centre", "normal") else 0) for f in fields(Cuts)))

@@ -205,9 +205,12 @@ def _resample(p: np.ndarray, r: np.ndarray, step: np.ndarray | float) -> tuple[n
 
 
 def _smooth(p: np.ndarray, passes: int) -> np.ndarray:
+    """Taubin smoothing (a shrinking and an inflating pass): removes the zig-zag of the
+    scatter without pulling bends inwards the way plain Laplacian passes do."""
     p = p.copy()
     for _ in range(passes):
-        p[1:-1] = 0.5 * p[1:-1] + 0.25 * (p[:-2] + p[2:])
+        for factor in (0.5, -0.53):
+            p[1:-1] += factor * (0.5 * (p[:-2] + p[2:]) - p[1:-1])
     return p
 
 
@@ -218,7 +221,7 @@ def _tip(points: np.ndarray, tip: np.ndarray, inner: np.ndarray, r: float) -> np
     rel = points - tip
     along = rel @ d
     lateral = np.linalg.norm(rel - along[:, None] * d, axis=1)
-    near = (along > -r) & (lateral < 1.25 * r) & (along < 6.0 * r)
+    near = (along > -r) & (lateral < r) & (along < 3.0 * r)
     if not near.any():
         return tip
     reach = float(np.percentile(along[near], 99.5))
@@ -231,6 +234,9 @@ def build_tree(slice_centre: np.ndarray, slice_radius: np.ndarray, slice_level: 
     """The whole graph stage. `points` are the level-0 representatives the members index."""
     pos, rad, node_of = cluster_centres(slice_centre, slice_radius, slice_level, spacing)
     cand = shared_point_edges(node_of, member_ptr, member_idx, len(points))
+    # neighbours along a tube are about half a radius apart: a long edge jumps a gap
+    length = np.linalg.norm(pos[cand[:, 0]] - pos[cand[:, 1]], axis=1)
+    cand = cand[length <= 2.0 * np.maximum(rad[cand[:, 0]], rad[cand[:, 1]])]
     mst = minimum_spanning_forest(pos, cand)
     adj = _adjacency(len(pos), mst)
     prune_twigs(pos, rad, adj, prune)
@@ -270,7 +276,7 @@ def build_tree(slice_centre: np.ndarray, slice_radius: np.ndarray, slice_level: 
             tip = p[end]
             inner = p[1] if end == 0 else p[-2]
             back = p[min(3, len(p) - 1)] if end == 0 else p[max(-4, -len(p))]
-            near_i = cgrid.radius(tip[None], 6.0 * r[end])[1]
+            near_i = cgrid.radius(tip[None], 3.5 * r[end])[1]
             new_tip = _tip(points[near_i], tip, back if np.linalg.norm(tip - back) > 0 else inner, float(r[end]))
             if end == 0:
                 p = np.vstack([new_tip, p])

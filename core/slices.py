@@ -13,15 +13,17 @@ from typing import Callable
 
 import numpy as np
 
-from .cutting import MIN_MEMBERS, Cuts, optimal_cuts
+from .cutting import Cuts, optimal_cuts
 from .errors import SliceRigError
 from .levels import Level
 from .neighbours import Grid, csr_rows
 from .params import SkeletonParams
 
 
+RING_SPACINGS = 4.0  # local radius / level spacing wanted for cutting
 _COARSE_POINTS = 2500  # the radius estimate starts on a level this small
 _SPARSE_SEEDS = 600  # ... from about this many seeds
+_COMPANY = 4  # other slice centres a skeleton point needs within half its radius
 
 
 @dataclass(frozen=True)
@@ -36,9 +38,10 @@ class Slices:
 
 
 def _level_for(radius: np.ndarray, levels: list[Level]) -> np.ndarray:
-    """The finest level whose spacing is at least a quarter of the radius."""
+    """The finest level whose spacing is at least a quarter of the radius (a ring of some
+    12 to 25 points)."""
     h0 = levels[0].spacing
-    lv = np.ceil(np.log2(np.maximum(radius, 1e-300) / (4.0 * h0)))
+    lv = np.ceil(np.log2(np.maximum(radius, 1e-300) / (RING_SPACINGS * h0)))
     return np.clip(lv, 0, len(levels) - 1).astype(np.int64)
 
 
@@ -46,8 +49,8 @@ def _cut_with_retries(levels: list[Level], params: SkeletonParams, seeds: np.nda
                       level: np.ndarray, radius: np.ndarray, on_done: Callable[[int], None],
                       check: Callable[[], None]) -> list[tuple[np.ndarray, Cuts, int]]:
     """Cut every seed at its level; retry a slice that reaches the rim of its ball one
-    level coarser with twice the ball, and a closed slice with too few points one level
-    finer. Returns (seed ids, cuts, level) groups of accepted slices."""
+    level coarser with twice the ball, and a ring too small for its level's spacing one
+    level finer. Returns (seed ids, cuts, level) groups of accepted slices."""
     level, radius = level.copy(), radius.copy()
     accepted = []
     pending = np.arange(len(seeds))
@@ -60,13 +63,13 @@ def _cut_with_retries(levels: list[Level], params: SkeletonParams, seeds: np.nda
             lvl = levels[lv]
             lam = params.thickness if params.thickness is not None else 1.5 * lvl.spacing
             rho = float(np.median(np.maximum(params.ball * radius[ids], 6.0 * lvl.spacing)))
-            cuts = optimal_cuts(lvl.grid, lvl.border, seeds[ids], normals[ids], rho, lam,
+            cuts = optimal_cuts(lvl.grid, lvl.normals, lvl.border, seeds[ids], normals[ids], rho, lam,
                                 params.angle_step, 2.0 * lvl.spacing, check)
             ok = cuts.closed & cuts.valid
             if ok.any():
                 accepted.append((ids[ok], _take(cuts, ok), int(lv)))
             grow = ids[~cuts.closed & (level[ids] < len(levels) - 1)]
-            finer = ids[cuts.closed & ~cuts.valid & (cuts.members < 2 * MIN_MEMBERS) & (level[ids] > 0)]
+            finer = ids[cuts.closed & ~cuts.resolved & (level[ids] > 0)]
             radius[grow] = np.maximum(radius[grow], rho / params.ball) * 2.0
             level[grow] += 1
             radius[finer] *= 0.5
@@ -119,12 +122,23 @@ def find_slices(levels: list[Level], params: SkeletonParams,
     radius = np.concatenate([c.radius for _, c, _ in accepted])
     extent = np.concatenate([c.extent for _, c, _ in accepted])
     level_of = np.concatenate([np.full(len(i), lv) for i, _, lv in accepted])
+    keep = _consensus(centre, radius)
+    centre, normal, radius, extent, level_of = (a[keep] for a in (centre, normal, radius, extent, level_of))
     half = np.array([levels[lv].spacing for lv in level_of])
     if params.thickness is not None:
         half = np.maximum(half, params.thickness / 2.0)
     progress(0.72, "collecting slice members")
     ptr, idx = _members(base, centre, normal, extent, half, check)
     return Slices(centre, normal, radius, level_of, ptr, idx)
+
+
+def _consensus(centre: np.ndarray, radius: np.ndarray) -> np.ndarray:
+    """Slices whose centre has company: every seed around a ring finds the same centre,
+    so a true skeleton point has many neighbours within half a radius; a slice that went
+    astray (a plane through two parts, a tip) stands alone."""
+    grid = Grid(centre, max(float(np.median(radius)) * 0.5, 1e-12))
+    ptr, _ = grid.radius(centre, 0.5 * radius)
+    return np.diff(ptr) > _COMPANY
 
 
 def _take(c: Cuts, keep: np.ndarray) -> Cuts:
