@@ -52,14 +52,15 @@ def _cut_with_retries(levels: list[Level], params: SkeletonParams, seeds: np.nda
     level coarser with twice the ball, and a ring too small for its level's spacing one
     level finer. Returns (seed ids, cuts, level) groups of accepted slices."""
     level, radius = level.copy(), radius.copy()
+    went_up = np.zeros(len(seeds), bool)  # a seed moves one way only: no ping-pong
     accepted = []
     pending = np.arange(len(seeds))
     for _ in range(6):
         if not len(pending):
             break
+        groups = [(lv, pending[level[pending] == lv]) for lv in np.unique(level[pending])]
         retry = []
-        for lv in np.unique(level[pending]):
-            ids = pending[level[pending] == lv]
+        for lv, ids in groups:
             lvl = levels[lv]
             lam = params.thickness if params.thickness is not None else 1.5 * lvl.spacing
             rho = float(np.median(np.maximum(params.ball * radius[ids], 6.0 * lvl.spacing)))
@@ -68,12 +69,15 @@ def _cut_with_retries(levels: list[Level], params: SkeletonParams, seeds: np.nda
             ok = cuts.closed & cuts.valid
             if ok.any():
                 accepted.append((ids[ok], _take(cuts, ok), int(lv)))
-            grow = ids[~cuts.closed & (level[ids] < len(levels) - 1)]
-            finer = ids[cuts.closed & ~cuts.resolved & (level[ids] > 0)]
+            up = ~cuts.closed & (lv < len(levels) - 1)
+            down = cuts.closed & ~cuts.resolved & (lv > 0) & ~went_up[ids]
+            grow, finer = ids[up], ids[down]
             radius[grow] = np.maximum(radius[grow], rho / params.ball) * 2.0
-            level[grow] += 1
-            radius[finer] *= 0.5
-            level[finer] -= 1
+            level[grow] = np.maximum(lv + 1, _level_for(radius[grow], levels))
+            went_up[grow] = True
+            # the unresolved ring's own radius says how fine to go
+            radius[finer] = cuts.radius[down]
+            level[finer] = np.minimum(lv - 1, _level_for(radius[finer], levels))
             retry += [grow, finer]
             on_done(int(ok.sum()))
         pending = np.concatenate(retry)

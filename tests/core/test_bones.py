@@ -1,0 +1,164 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Bones from a curve-skeleton: what an animator sees in the armature."""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+
+from slice_rig.core.bones import Bones, skeleton_to_bones
+from slice_rig.core.errors import SliceRigError
+from slice_rig.core.samples import make_sample
+
+
+def line(a, b, n: int = 51) -> tuple[np.ndarray, np.ndarray]:
+    nodes = np.linspace(np.asarray(a, float), np.asarray(b, float), n)
+    return nodes, np.stack([np.arange(n - 1), np.arange(1, n)], axis=1)
+
+
+def truth(shape: str):
+    t = make_sample(shape, "clean", 50).truth
+    return t.nodes, t.edges, t.radius
+
+
+def flip(name: str) -> str:
+    """Blender's side flip for our names: the side letter before the number extension."""
+    return re.sub(r"\.([LR])(\.\d{3})?$", lambda m: ".{}{}".format("R" if m[1] == "L" else "L", m[2] or ""), name)
+
+
+def check_structure(b: Bones) -> None:
+    n = len(b)
+    assert len(b.names) == len(set(b.names)) == n
+    assert np.all(b.parent < np.arange(n))  # a parent always comes first
+    ok = b.connected
+    assert np.allclose(b.head[ok], b.tail[b.parent[ok]])
+    length = np.linalg.norm(b.tail - b.head, axis=1)
+    assert np.all(length > 0)
+    y = (b.tail - b.head) / length[:, None]
+    assert np.allclose(np.linalg.norm(b.z_axis, axis=1), 1) and np.abs(np.sum(y * b.z_axis, axis=1)).max() < 1e-9
+
+
+def test_tube_bone_count_follows_radius_and_bone_length():
+    nodes, edges = line((0, 0, 0), (0, 0, 1))  # length 1, radius 0.1
+    for bone_length, per_half in ((2.5, 2), (1.0, 5), (10.0, 1)):
+        b = skeleton_to_bones(nodes, edges, np.full(len(nodes), 0.1), bone_length=bone_length)
+        check_structure(b)
+        assert b.deform.sum() == 2 * per_half  # root in the middle: two chains of ceil(0.5 / (L r))
+        assert len(np.unique(b.chain[b.deform])) == 2
+    b = skeleton_to_bones(nodes, edges, np.full(len(nodes), 0.1), bone_length=10.0, min_bones_per_chain=3)
+    assert b.deform.sum() == 6
+
+
+def test_tube_bones_lie_on_the_skeleton_and_point_away_from_the_root():
+    nodes, edges = line((0, 0, 0), (0, 0, 1))
+    b = skeleton_to_bones(nodes, edges, np.full(len(nodes), 0.1))
+    check_structure(b)
+    assert b.names[0] == "root" and not b.deform[0] and b.parent[0] == -1
+    assert np.allclose(b.head[0], (0, 0, 0.5))
+    bones = np.flatnonzero(b.deform)
+    assert np.allclose(b.head[bones, :2], 0) and np.allclose(b.tail[bones, :2], 0)
+    away = np.abs(b.tail[bones, 2] - 0.5) > np.abs(b.head[bones, 2] - 0.5)
+    assert away.all()
+    length = np.linalg.norm(b.tail[bones] - b.head[bones], axis=1)
+    assert np.allclose(length, 0.25)  # equal arc length
+    assert np.all(b.parent[bones] >= 0) and np.all(b.connected[bones] == (b.parent[bones] != 0))
+
+
+def test_y_branch_roots_at_the_junction_with_three_chains():
+    nodes, edges, radius = truth("y_branch")
+    b = skeleton_to_bones(nodes, edges, radius)
+    check_structure(b)
+    assert np.allclose(b.head[0], (0, 0, 0.5))
+    assert len(np.unique(b.chain[b.deform])) == 3
+    firsts = [np.flatnonzero(b.chain == c)[0] for c in np.unique(b.chain[b.deform])]
+    assert np.all(b.parent[firsts] == 0) and np.allclose(b.head[firsts], (0, 0, 0.5))
+    # the branches are a mirrored pair, +x is .L (Blender's convention), the stem is not sided
+    sided = [n for n in b.names if re.search(r"\.[LR]\.\d{3}$", n)]
+    assert len(sided) == 8 and all(flip(n) in b.names for n in sided)
+    left = [i for i, n in enumerate(b.names) if ".L." in n]
+    assert np.all(b.tail[left, 0] > 0)
+
+
+def test_quadruped_legs_are_paired_left_and_right():
+    nodes, edges, radius = truth("quadruped")
+    b = skeleton_to_bones(nodes, edges, radius)
+    check_structure(b)
+    names = list(b.names)
+    left = [n for n in names if ".L." in n]
+    right = [n for n in names if ".R." in n]
+    assert len(left) == len(right) > 0
+    assert all(flip(n) in names for n in left + right)
+    legs = {n.rsplit(".", 1)[0] for n in left + right}
+    assert len(legs) == 4  # two front, two hind
+    for leg in legs:
+        count = sum(n.startswith(leg + ".") for n in names)
+        assert 3 <= count <= 10  # several bones per leg, not one per node
+    spine = [n for n in names if n.startswith("spine")]
+    assert 2 <= len(spine) <= 5
+    # mirrored bones have mirrored heads and frames (y is the animal's left)
+    mirror = np.array([1.0, -1.0, 1.0])
+    for n in left:
+        i, j = names.index(n), names.index(flip(n))
+        assert np.allclose(b.head[i] * mirror, b.head[j], atol=1e-6)
+        assert np.allclose(b.z_axis[i] * mirror, b.z_axis[j], atol=1e-6)
+        assert b.tail[i, 1] > 0
+
+
+@pytest.mark.parametrize("shape", ["bent_tube", "helix", "quadruped"])
+def test_rolls_are_continuous_along_chains(shape):
+    """Z turns with the bones and never twists or flips. Bones of one radius keep the
+    turn between neighbours small enough (<= 15 degrees) for the chain to be smooth."""
+    nodes, edges, radius = truth(shape)
+    b = skeleton_to_bones(nodes, edges, radius, bone_length=1.0)
+    check_structure(b)
+    for c in np.unique(b.chain[b.deform]):
+        z = b.z_axis[b.chain == c]
+        assert len(z) > 1 and np.min(np.sum(z[1:] * z[:-1], axis=1)) > 0.9
+
+
+def test_rolls_bend_mirrored_and_midline_chains_the_same_way():
+    """Rotating about local X bends every bone of the quadruped in its sagittal plane."""
+    nodes, edges, radius = truth("quadruped")
+    b = skeleton_to_bones(nodes, edges, radius)
+    y = (b.tail - b.head) / np.linalg.norm(b.tail - b.head, axis=1)[:, None]
+    x = np.cross(y, b.z_axis)  # Blender: x = y cross z
+    vertical = np.abs(y[:, 2]) > 0.99  # the straight part of the legs
+    assert vertical.sum() >= 8 and np.all(x[vertical, 1] > 0.99)
+    spine = [i for i, n in enumerate(b.names) if n.startswith("spine")]
+    assert np.allclose(x[spine], (0, 1, 0), atol=1e-6)
+
+
+def test_forest_gets_one_root_per_tree():
+    a, ea = line((0, 0, 0), (0, 0, 1))
+    c, ec = line((2, 0, 0), (2, 0, 1))
+    b = skeleton_to_bones(np.vstack([a, c]), np.vstack([ea, ec + len(a)]), np.full(2 * len(a), 0.1))
+    check_structure(b)
+    assert [b.names[i] for i in np.flatnonzero(b.parent < 0)] == ["root", "root_2"]
+    assert len(np.unique(b.chain[b.deform])) == 4
+    without = skeleton_to_bones(np.vstack([a, c]), np.vstack([ea, ec + len(a)]), np.full(2 * len(a), 0.1),
+                                root_bone=False)
+    assert without.deform.all() and np.sum(without.parent < 0) == 4
+
+
+def test_short_twig_at_a_junction_gets_no_bones():
+    nodes, edges, radius = truth("y_branch")
+    junction = int(np.argmax(np.bincount(edges.ravel())))
+    twig = nodes[junction] + np.array([[0.0, 0.02, 0.0]])  # 0.2 radii long
+    b = skeleton_to_bones(np.vstack([nodes, twig]), np.vstack([edges, [[junction, len(nodes)]]]),
+                          np.append(radius, 0.05))
+    assert len(np.unique(b.chain[b.deform])) == 3
+
+
+def test_bad_skeletons_are_reported():
+    nodes, edges = line((0, 0, 0), (0, 0, 1), 4)
+    r = np.full(4, 0.1)
+    with pytest.raises(SliceRigError, match="loop"):
+        skeleton_to_bones(nodes, np.vstack([edges, [[3, 0]]]), r)
+    with pytest.raises(SliceRigError, match="nothing to put bones on"):
+        skeleton_to_bones(nodes, np.zeros((0, 2), np.int64), r)
+    with pytest.raises(SliceRigError, match="radius"):
+        skeleton_to_bones(nodes, edges, r[:3])
+    with pytest.raises(SliceRigError, match="positive"):
+        skeleton_to_bones(nodes, edges, r, bone_length=0)
