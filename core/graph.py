@@ -49,21 +49,24 @@ def cluster_centres(centre: np.ndarray, radius: np.ndarray, level: np.ndarray, s
     return pos, rad, node_of
 
 
-def shared_point_edges(node_of_slice: np.ndarray, member_ptr: np.ndarray, member_idx: np.ndarray, n_points: int) -> np.ndarray:
+def shared_point_edges(node_of_slice: np.ndarray, member_ptr: np.ndarray, member_idx: np.ndarray) -> np.ndarray:
     """Pairs of nodes whose slices share at least one point."""
     slice_of = csr_rows(member_ptr)
-    node = node_of_slice[slice_of]
-    pairs = np.unique(np.stack([member_idx, node], axis=1), axis=0)  # (point, node) sorted
-    pt, nd = pairs[:, 0], pairs[:, 1]
+    n_nodes = int(node_of_slice.max()) + 1 if len(node_of_slice) else 1
+    # (point, node) pairs as one sorted int64 key: 1-D unique is far faster than rows
+    key = np.unique(member_idx.astype(np.int64) * n_nodes + node_of_slice[slice_of])
+    pt, nd = key // n_nodes, key % n_nodes
     out = []
     for o in range(1, 64):
         same = pt[o:] == pt[:-o]
         if not same.any():
             break
-        out.append(np.stack([nd[:-o][same], nd[o:][same]], axis=1))
+        a, b = nd[:-o][same], nd[o:][same]
+        out.append(np.minimum(a, b) * n_nodes + np.maximum(a, b))
     if not out:
         return np.zeros((0, 2), np.int64)
-    return np.unique(np.sort(np.concatenate(out), axis=1), axis=0)
+    pairs = np.unique(np.concatenate(out))
+    return np.stack([pairs // n_nodes, pairs % n_nodes], axis=1)
 
 
 # ----------------------------------------------------------------------------- tree
@@ -233,7 +236,7 @@ def build_tree(slice_centre: np.ndarray, slice_radius: np.ndarray, slice_level: 
                points: np.ndarray, prune: float, merge: float, smooth: int) -> Tree:
     """The whole graph stage. `points` are the level-0 representatives the members index."""
     pos, rad, node_of = cluster_centres(slice_centre, slice_radius, slice_level, spacing)
-    cand = shared_point_edges(node_of, member_ptr, member_idx, len(points))
+    cand = shared_point_edges(node_of, member_ptr, member_idx)
     # neighbours along a tube are about half a radius apart: a long edge jumps a gap
     length = np.linalg.norm(pos[cand[:, 0]] - pos[cand[:, 1]], axis=1)
     cand = cand[length <= 2.0 * np.maximum(rad[cand[:, 0]], rad[cand[:, 1]])]

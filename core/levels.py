@@ -23,6 +23,7 @@ class Level:
     grid: Grid
     normals: np.ndarray  # (n,3) unoriented
     border: np.ndarray  # (n,) bool, on an open border of the scan
+    thin: np.ndarray  # (n,) bool, neighbours line up: the part is too thin for this level
     base: np.ndarray  # (n,) index of each representative among the level-0 representatives
 
 
@@ -49,8 +50,8 @@ def build_levels(points: np.ndarray, max_points: int, neighbours: int, rng: np.r
     while True:
         pts = base_pts[current]
         grid = Grid(pts, 2.0 * h)
-        normals, border = local_frames(grid, pts, neighbours)
-        levels.append(Level(h, pts, grid, normals, border, current))
+        normals, border, thin = local_frames(grid, pts, neighbours)
+        levels.append(Level(h, pts, grid, normals, border, thin, current))
         if len(current) < 400:
             break
         sub, _ = voxel_reps(pts, 2.0 * h)

@@ -62,6 +62,16 @@ def _cut_with_retries(levels: list[Level], params: SkeletonParams, seeds: np.nda
         retry = []
         for lv, ids in groups:
             lvl = levels[lv]
+            if lv > 0:
+                # a part thinner than this level's spacing shows no ring here: go finer
+                thin = lvl.thin[lvl.grid.knn(seeds[ids], 1)[0][:, 0]] & ~went_up[ids]
+                finer = ids[thin]
+                radius[finer] = np.minimum(radius[finer], lvl.spacing)
+                level[finer] = np.minimum(lv - 1, _level_for(radius[finer], levels))
+                retry.append(finer)
+                ids = ids[~thin]
+                if not len(ids):
+                    continue
             lam = params.thickness if params.thickness is not None else 1.5 * lvl.spacing
             rho = float(np.median(np.maximum(params.ball * radius[ids], 6.0 * lvl.spacing)))
             cuts = optimal_cuts(lvl.grid, lvl.normals, lvl.border, seeds[ids], normals[ids], rho, lam,
