@@ -23,6 +23,7 @@ from .params import SkeletonParams
 RING_SPACINGS = 4.0  # local radius / level spacing wanted for cutting
 _COARSE_POINTS = 2500  # the radius estimate starts on a level this small
 _SPARSE_SEEDS = 600  # ... from about this many seeds
+LINK = 2.0  # in-slab link distance, in level spacings
 _COMPANY = 4  # other slice centres a skeleton point needs within half its radius
 
 
@@ -75,7 +76,7 @@ def _cut_with_retries(levels: list[Level], params: SkeletonParams, seeds: np.nda
             lam = params.thickness if params.thickness is not None else 1.5 * lvl.spacing
             rho = float(np.median(np.maximum(params.ball * radius[ids], 6.0 * lvl.spacing)))
             cuts = optimal_cuts(lvl.grid, lvl.normals, lvl.border, seeds[ids], normals[ids], rho, lam,
-                                params.angle_step, 2.0 * lvl.spacing, check)
+                                params.angle_step, LINK * lvl.spacing, check)
             ok = cuts.closed & cuts.valid
             if ok.any():
                 accepted.append((ids[ok], _take(cuts, ok), int(lv)))

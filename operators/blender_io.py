@@ -1,0 +1,518 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The one module that reads and writes Blender data. Everything else talks numpy.
+
+Where things live:
+- Points are read in world space from the original (undeformed) data of a mesh (with or
+  without faces) or a Point Cloud object, with foreach_get into numpy buffers.
+- The stored skeleton and slice correspondences are ID-property arrays inside the
+  object's own property group (``obj.slice_rig["point_idx"]`` ...). ID properties are
+  part of the object datablock, so they are saved in the .blend, restored by undo, copied
+  with the object, and need no extra datablock; the arrays go in and out through the
+  buffer protocol (no per-element Python). They are in world space together with the
+  object's matrix at extraction, so a later move of the object is carried over.
+- The armature object stays at the identity with bones in world space; the scan is
+  parented to it with its world transform kept (unless the user already parented it),
+  and its Armature modifier deforms in the scan's local space, which Blender maps through
+  both world matrices: any rotation or non-uniform scale of the scan deforms correctly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import bpy
+import numpy as np
+from mathutils import Vector
+
+from ..core.bones import Bones
+from ..core.errors import SliceRigError
+
+MODIFIER_NAME = "Slice Rig"
+WEIGHT_STEPS = 1024  # weights are written quantised to 1/1024: one add() call per value
+
+_BONE_GROUP_KEY = "slice_rig_group"  # on each bone: the vertex group we wrote for it
+
+# Keys of the ID-property arrays inside Object.slice_rig.
+_STORED = ("matrix", "nodes", "edges", "radius", "slice_centre", "slice_radius", "point_ptr", "point_idx")
+
+
+def _has_point_clouds() -> bool:
+    return getattr(bpy.types, "PointCloud", None) is not None
+
+
+def source_types() -> set[str]:
+    return {"MESH", "POINTCLOUD"} if _has_point_clouds() else {"MESH"}
+
+
+def why_not_source(obj) -> str | None:
+    """Why `obj` cannot be rigged, in words a user can act on; None when it can."""
+    if obj.type not in source_types():
+        kind = obj.type.replace("_", " ").title()
+        return f"'{obj.name}' is a {kind}: select a mesh or point cloud (the scan)"
+    if obj.mode != "OBJECT":
+        return f"'{obj.name}' is in {obj.mode.replace('_', ' ').title()} Mode: switch to Object Mode first"
+    return None
+
+
+def why_not_bindable(obj) -> str | None:
+    if obj.type == "POINTCLOUD":
+        return (f"'{obj.name}' is a Point Cloud, which cannot hold vertex groups or an Armature modifier "
+                "in Blender: convert it first (Object > Convert > Mesh), then bind")
+    return None
+
+
+def source_of(obj):
+    """The scan an object belongs to: itself, or the source of our armature / preview."""
+    state = obj.slice_rig
+    if state.role in {"ARMATURE", "SKELETON"} and state.source is not None:
+        return state.source
+    return obj
+
+
+def world_matrix(obj) -> np.ndarray:
+    return np.array(obj.matrix_world, dtype=np.float64)
+
+
+def _apply(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:
+    return points @ matrix[:3, :3].T + matrix[:3, 3]
+
+
+# ------------------------------------------------------------------------------ reading
+
+
+def point_count(obj) -> int:
+    data = obj.data
+    return len(data.vertices) if obj.type == "MESH" else len(data.points)
+
+
+def read_points(obj) -> tuple[np.ndarray, np.ndarray | None]:
+    """World-space points (N,3) float64 and normals (N,3) or None of a mesh / point cloud.
+
+    Mesh normals are used only when every vertex belongs to a face: a loose vertex has no
+    meaningful normal, and the extractor estimates missing normals itself."""
+    data = obj.data
+    n = point_count(obj)
+    co = np.empty(n * 3, dtype=np.float32)
+    normals = None
+    if obj.type == "MESH":
+        data.vertices.foreach_get("co", co)
+        if n and len(data.polygons):
+            used = np.zeros(n, dtype=bool)
+            corner_verts = np.empty(len(data.loops), dtype=np.int32)
+            data.loops.foreach_get("vertex_index", corner_verts)
+            used[corner_verts] = True
+            if used.all():
+                nrm = np.empty(n * 3, dtype=np.float32)
+                data.vertex_normals.foreach_get("vector", nrm)
+                normals = nrm.reshape(n, 3).astype(np.float64)
+    else:
+        data.attributes["position"].data.foreach_get("vector", co)
+    m = world_matrix(obj)
+    points = _apply(m, co.reshape(n, 3).astype(np.float64))
+    if normals is not None:
+        # normals transform by the inverse transpose; the extractor re-normalises
+        try:
+            normals = normals @ np.linalg.inv(m[:3, :3])
+        except np.linalg.LinAlgError:
+            normals = None
+    return points, normals
+
+
+# ------------------------------------------------------------- stored skeleton and slices
+
+
+@dataclass(frozen=True, eq=False)
+class Stored:
+    """The skeleton and slices of an object, in world space for its current transform."""
+
+    nodes: np.ndarray
+    edges: np.ndarray
+    radius: np.ndarray
+    slice_centre: np.ndarray
+    slice_radius: np.ndarray
+    point_ptr: np.ndarray
+    point_idx: np.ndarray
+
+    @property
+    def n_points(self) -> int:
+        return len(self.point_ptr) - 1
+
+
+def has_skeleton(obj) -> bool:
+    group = obj.slice_rig
+    return all(key in group for key in _STORED)
+
+
+def store_skeleton(obj, skeleton) -> None:
+    """Keep what Build and Rebind need: the tree, and the slices with their members."""
+    if int(skeleton.point_ptr[-1]) >= 2**31:
+        raise SliceRigError(f"'{obj.name}': too many slice memberships to store ({int(skeleton.point_ptr[-1])}); "
+                            "raise Seed Spacing or lower Plane Points")
+    group = obj.slice_rig
+    group["matrix"] = world_matrix(obj).ravel()
+    group["nodes"] = np.ascontiguousarray(skeleton.nodes, dtype=np.float64).ravel()
+    group["edges"] = np.ascontiguousarray(skeleton.edges, dtype=np.int32).ravel()
+    group["radius"] = np.ascontiguousarray(skeleton.radius, dtype=np.float64)
+    group["slice_centre"] = np.ascontiguousarray(skeleton.slice_centre, dtype=np.float64).ravel()
+    group["slice_radius"] = np.ascontiguousarray(skeleton.slice_radius, dtype=np.float64)
+    group["point_ptr"] = np.ascontiguousarray(skeleton.point_ptr, dtype=np.int32)
+    group["point_idx"] = np.ascontiguousarray(skeleton.point_idx, dtype=np.int32)
+
+
+def _array(group, key, dtype, width=None) -> np.ndarray:
+    # An empty ID-property array comes back as a plain list.
+    value = group[key]
+    a = np.asarray(value, dtype=dtype) if len(value) else np.zeros(0, dtype=dtype)
+    return a.reshape(-1, width) if width else a
+
+
+def load_skeleton(obj) -> Stored:
+    """The stored skeleton, moved along if the object moved since extraction."""
+    if not has_skeleton(obj):
+        raise SliceRigError(f"'{obj.name}' has no skeleton yet: run Extract Skeleton first")
+    g = obj.slice_rig
+    then = _array(g, "matrix", np.float64).reshape(4, 4)
+    nodes = _array(g, "nodes", np.float64, 3)
+    centre = _array(g, "slice_centre", np.float64, 3)
+    radius = _array(g, "radius", np.float64)
+    slice_radius = _array(g, "slice_radius", np.float64)
+    now = world_matrix(obj)
+    if not np.allclose(now, then, rtol=0, atol=1e-9):
+        moved = now @ np.linalg.inv(then)
+        scale = abs(np.linalg.det(moved[:3, :3])) ** (1 / 3)
+        nodes, centre = _apply(moved, nodes), _apply(moved, centre)
+        radius, slice_radius = radius * scale, slice_radius * scale
+    return Stored(nodes, _array(g, "edges", np.int64, 2), radius, centre, slice_radius,
+                  _array(g, "point_ptr", np.int64), _array(g, "point_idx", np.int64))
+
+
+def check_unchanged(obj, stored: Stored) -> None:
+    n = point_count(obj)
+    if n != stored.n_points:
+        raise SliceRigError(f"'{obj.name}' has {n} points now but had {stored.n_points} when its skeleton "
+                            "was extracted: run Extract Skeleton again")
+
+
+def clear_skeleton(obj) -> None:
+    group = obj.slice_rig
+    for key in _STORED:
+        if key in group:
+            del group[key]
+
+
+# ------------------------------------------------------------------------ new objects
+
+
+def _link_visible(context, new_obj, like) -> None:
+    """Link next to `like` (same collection); the scene's own collection if that one is
+    hidden, since edit mode needs a visible object."""
+    collection = like.users_collection[0] if like.users_collection else context.scene.collection
+    collection.objects.link(new_obj)
+    if not new_obj.visible_get(view_layer=context.view_layer) and collection != context.scene.collection:
+        collection.objects.unlink(new_obj)
+        context.scene.collection.objects.link(new_obj)
+
+
+def write_preview(context, obj, stored: Stored):
+    """A non-rendering wire mesh: the skeleton tree (its first vertices and edges) and one
+    loose vertex per slice centre, with the radius as a point attribute."""
+    remove_preview(obj)
+    name = f"{obj.name}_skeleton"
+    mesh = bpy.data.meshes.new(name)
+    co = np.concatenate([stored.nodes, stored.slice_centre]).astype(np.float32)
+    mesh.vertices.add(len(co))
+    mesh.vertices.foreach_set("co", co.ravel())
+    mesh.edges.add(len(stored.edges))
+    mesh.edges.foreach_set("vertices", stored.edges.astype(np.int32).ravel())
+    radius = mesh.attributes.new("radius", "FLOAT", "POINT")
+    radius.data.foreach_set("value", np.concatenate([stored.radius, stored.slice_radius]).astype(np.float32))
+    node = mesh.attributes.new("skeleton_node", "BOOLEAN", "POINT")
+    node.data.foreach_set("value", np.arange(len(co)) < len(stored.nodes))
+    mesh.update()
+    preview = bpy.data.objects.new(name, mesh)
+    preview.display_type = "WIRE"
+    preview.show_in_front = True
+    preview.hide_render = True
+    preview.slice_rig.role = "SKELETON"
+    preview.slice_rig.source = obj
+    _link_visible(context, preview, obj)
+    obj.slice_rig.skeleton = preview
+    return preview
+
+
+def remove_preview(obj) -> None:
+    preview = obj.slice_rig.skeleton
+    if preview is not None and preview.slice_rig.role == "SKELETON" and preview.slice_rig.source == obj:
+        mesh = preview.data
+        bpy.data.objects.remove(preview)
+        if mesh is not None and mesh.users == 0:
+            bpy.data.meshes.remove(mesh)
+    obj.slice_rig.skeleton = None
+
+
+# --------------------------------------------------------------------------- armature
+
+
+def our_armature(obj):
+    arm = obj.slice_rig.armature
+    if arm is not None and arm.slice_rig.role == "ARMATURE" and arm.slice_rig.source == obj:
+        return arm
+    return None
+
+
+def check_bones(obj, bones: Bones) -> None:
+    """What Blender would reject or silently drop, found before anything is written."""
+    if len(bones.names) == 0:
+        raise SliceRigError(f"'{obj.name}': the skeleton gave no bones (too short for the bone length?); "
+                            "lower Bone Length or extract again")
+    length = np.linalg.norm(np.asarray(bones.tail) - np.asarray(bones.head), axis=1)
+    if np.any(~np.isfinite(length)) or np.any(length < 1e-6):
+        bad = bones.names[int(np.argmin(np.where(np.isfinite(length), length, -1.0)))]
+        raise SliceRigError(f"'{obj.name}': bone '{bad}' has no length; extract again with other settings")
+    if len(set(bones.names)) != len(bones.names):
+        raise SliceRigError(f"'{obj.name}': the bones have duplicate names")
+    long_names = [n for n in bones.names if len(n.encode("utf-8")) > 63]
+    if long_names:
+        raise SliceRigError(f"'{obj.name}': bone name '{long_names[0]}' is longer than Blender's 63 bytes")
+
+
+def _in_edit_mode(context, arm):
+    """Enter edit mode on `arm` alone; returns a function that restores the selection."""
+    view_layer = context.view_layer
+    active = view_layer.objects.active
+    selected = [o for o in view_layer.objects if o.select_get(view_layer=view_layer)]
+    hidden = arm.hide_get(view_layer=view_layer)
+    for o in selected:
+        o.select_set(False, view_layer=view_layer)
+    arm.hide_set(False, view_layer=view_layer)
+    arm.select_set(True, view_layer=view_layer)
+    view_layer.objects.active = arm
+    bpy.ops.object.mode_set(mode="EDIT")
+
+    def restore():
+        bpy.ops.object.mode_set(mode="OBJECT")
+        arm.select_set(False, view_layer=view_layer)
+        arm.hide_set(hidden, view_layer=view_layer)
+        for o in selected:
+            o.select_set(True, view_layer=view_layer)
+        view_layer.objects.active = active
+
+    return restore
+
+
+def why_not_editable(context, obj) -> str | None:
+    """Edit mode needs our armature visible in this view layer."""
+    arm = our_armature(obj)
+    if arm is None:
+        return None
+    view_layer = context.view_layer
+    if arm.name not in view_layer.objects:
+        return f"'{arm.name}' (the armature of '{obj.name}') is not in this view layer: link it back or remove the rig"
+    if not arm.hide_get(view_layer=view_layer) and not arm.visible_get(view_layer=view_layer):
+        return f"'{arm.name}' (the armature of '{obj.name}') is in a hidden collection: show it first"
+    return None
+
+
+def build_armature(context, obj, bones: Bones):
+    """Create (or refill, keeping the object, its animation and its parenting) the armature
+    of `obj`, with `bones` given in world space."""
+    arm = our_armature(obj)
+    if arm is None:
+        name = f"{obj.name}_rig"
+        arm = bpy.data.objects.new(name, bpy.data.armatures.new(name))
+        arm.show_in_front = True
+        arm.slice_rig.role = "ARMATURE"
+        arm.slice_rig.source = obj
+        _link_visible(context, arm, obj)
+        obj.slice_rig.armature = arm
+    to_arm = np.linalg.inv(world_matrix(arm))
+    head, tail = _apply(to_arm, np.asarray(bones.head)), _apply(to_arm, np.asarray(bones.tail))
+    z_axis = np.asarray(bones.z_axis) @ to_arm[:3, :3].T
+
+    restore = _in_edit_mode(context, arm)
+    try:
+        edit_bones = arm.data.edit_bones
+        for eb in list(edit_bones):
+            edit_bones.remove(eb)
+        created = []
+        for name, h, t in zip(bones.names, head, tail):
+            eb = edit_bones.new(name)
+            eb.head, eb.tail = Vector(h), Vector(t)
+            created.append(eb.name)
+        for i, name in enumerate(created):
+            eb = edit_bones[name]
+            p = int(bones.parent[i])
+            if p >= 0:
+                eb.parent = edit_bones[created[p]]
+                eb.use_connect = bool(bones.connected[i])
+            eb.use_deform = bool(bones.deform[i])
+            eb.align_roll(Vector(z_axis[i]))
+    finally:
+        restore()
+    return arm
+
+
+def read_bones(arm) -> Bones:
+    """The armature's bones as they are now (after the user's edits), in world space."""
+    bones = arm.data.bones
+    names = [b.name for b in bones]
+    index = {name: i for i, name in enumerate(names)}
+    m = world_matrix(arm)
+    head = np.array([b.head_local for b in bones], dtype=np.float64).reshape(-1, 3)
+    tail = np.array([b.tail_local for b in bones], dtype=np.float64).reshape(-1, 3)
+    z_axis = np.array([b.matrix_local.col[2][:3] for b in bones], dtype=np.float64).reshape(-1, 3)
+    parent = np.array([index[b.parent.name] if b.parent else -1 for b in bones], dtype=np.int64)
+    connected = np.array([b.use_connect for b in bones], dtype=bool)
+    deform = np.array([b.use_deform for b in bones], dtype=bool)
+    chain = np.where(deform, _chains(parent, connected), -1)
+    z_axis = z_axis @ m[:3, :3].T
+    z_axis /= np.maximum(np.linalg.norm(z_axis, axis=1, keepdims=True), 1e-12)
+    return Bones(names=tuple(names), head=_apply(m, head), tail=_apply(m, tail), parent=parent,
+                 connected=connected, z_axis=z_axis, chain=chain, deform=deform)
+
+
+def _chains(parent: np.ndarray, connected: np.ndarray) -> np.ndarray:
+    """Chain id per bone: a connected bone that is its parent's only child continues the
+    parent's chain."""
+    children = np.bincount(parent[parent >= 0], minlength=len(parent))
+    chain = np.full(len(parent), -1, dtype=np.int64)
+    next_id = 0
+    for i in range(len(parent)):  # Blender lists parents before their children
+        p = parent[i]
+        if p >= 0 and connected[i] and children[p] == 1 and chain[p] >= 0:
+            chain[i] = chain[p]
+        else:
+            chain[i] = next_id
+            next_id += 1
+    return chain
+
+
+def remove_armature(obj) -> None:
+    arm = our_armature(obj)
+    unparent(obj)
+    if arm is not None:
+        data = arm.data
+        bpy.data.objects.remove(arm)
+        if data is not None and data.users == 0:
+            bpy.data.armatures.remove(data)
+    obj.slice_rig.armature = None
+
+
+# ------------------------------------------------------------------------------ binding
+
+
+def our_groups(obj) -> set[str]:
+    """Names of the vertex groups Slice Rig wrote. Renaming a bone makes Blender rename its
+    vertex group too, so each bone also remembers the group it was given: a recorded
+    group that vanished while its bone's new name appeared is still ours."""
+    names = {item.name for item in obj.slice_rig.groups}
+    arm = our_armature(obj)
+    if arm is not None:
+        for bone in arm.data.bones:
+            wrote = bone.get(_BONE_GROUP_KEY)
+            if wrote in names and wrote not in obj.vertex_groups and bone.name in obj.vertex_groups:
+                names.add(bone.name)
+    return names
+
+
+def check_groups(obj, names) -> None:
+    """A vertex group of the user's with a bone's name would be overwritten: refuse."""
+    ours = our_groups(obj)
+    clash = [n for n in names if n in obj.vertex_groups and n not in ours]
+    if clash:
+        raise SliceRigError(f"'{obj.name}' already has vertex group(s) {', '.join(clash[:5])} of its own, "
+                            "named like the new bones: rename them, then bind again")
+
+
+def remove_weights(obj) -> None:
+    """Our Armature modifier and our vertex groups; the user's stay."""
+    mod = our_modifier(obj)
+    if mod is not None:
+        obj.modifiers.remove(mod)
+    obj.slice_rig.modifier = ""
+    if obj.type == "MESH":
+        for name in our_groups(obj):
+            group = obj.vertex_groups.get(name)
+            if group is not None:
+                obj.vertex_groups.remove(group)
+    obj.slice_rig.groups.clear()
+
+
+def our_modifier(obj):
+    if obj.type != "MESH":
+        return None
+    name = obj.slice_rig.modifier
+    mod = obj.modifiers.get(name) if name else None
+    if mod is not None and mod.type == "ARMATURE":
+        return mod
+    return None
+
+
+def deforming(bones: Bones) -> list[str]:
+    """Names of the bones that get a vertex group (control bones such as the root do not)."""
+    return [name for name, d in zip(bones.names, bones.deform) if d]
+
+
+def write_weights(obj, arm, bones: Bones, bone_of: np.ndarray, weight: np.ndarray) -> None:
+    """Vertex groups named after the deforming bones, written in bulk: per bone and per
+    quantised weight one `add(indices, w, 'REPLACE')`, never a per-vertex loop; then our
+    Armature modifier at the end of the stack and the parenting."""
+    remove_weights(obj)
+    names = bones.names
+    n, k = bone_of.shape
+    level = np.rint(np.asarray(weight, dtype=np.float64) * WEIGHT_STEPS).astype(np.int64)
+    keep = (level > 0) & (bone_of >= 0)
+    vert = np.broadcast_to(np.arange(n)[:, None], (n, k))[keep]
+    bone, level = bone_of[keep].astype(np.int64), level[keep]
+    # sort by (bone, level) so each group of equal keys is one add() call
+    key = bone * (WEIGHT_STEPS + 1) + level
+    order = np.argsort(key, kind="stable")
+    key, vert = key[order], vert[order]
+    starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+    ends = np.r_[starts[1:], len(key)]
+    groups = {}
+    for name in deforming(bones):
+        groups[name] = obj.vertex_groups.new(name=name)
+        obj.slice_rig.groups.add().name = groups[name].name
+        if name in arm.data.bones:
+            arm.data.bones[name][_BONE_GROUP_KEY] = groups[name].name
+    for s, e in zip(starts, ends):
+        b, q = divmod(int(key[s]), WEIGHT_STEPS + 1)
+        groups[names[b]].add(vert[s:e].tolist(), q / WEIGHT_STEPS, "REPLACE")
+
+    mod = obj.modifiers.new(MODIFIER_NAME, "ARMATURE")
+    mod.object = arm
+    mod.use_vertex_groups = True
+    mod.use_bone_envelopes = False
+    mod.use_deform_preserve_volume = True
+    obj.slice_rig.modifier = mod.name
+    parent_to(obj, arm)
+
+
+def parent_to(obj, arm) -> None:
+    """Parent to the armature with the world transform kept, unless the user parented it."""
+    if obj.parent is None:
+        world = obj.matrix_world.copy()
+        obj.parent = arm
+        obj.matrix_parent_inverse = arm.matrix_world.inverted()
+        obj.matrix_world = world
+        obj.slice_rig.parented = True
+
+
+def unparent(obj) -> None:
+    if obj.slice_rig.parented and obj.parent is not None and obj.parent == obj.slice_rig.armature:
+        world = obj.matrix_world.copy()
+        obj.parent = None
+        obj.matrix_world = world
+    obj.slice_rig.parented = False
+
+
+def remove_all(obj) -> None:
+    """Everything Slice Rig made for `obj`; the object and the user's data stay."""
+    remove_weights(obj)
+    remove_armature(obj)
+    remove_preview(obj)
+    clear_skeleton(obj)
+    obj.slice_rig.state = "NONE"
+    obj.slice_rig.role = "NONE"
+

@@ -1,0 +1,317 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The work behind the operators, in three phases for every selected object at once:
+read and validate, compute (core, numpy only), and only then write Blender data. A
+problem with any object stops the whole batch before anything is written.
+
+The compute phase takes a `cancel()` callback, polled by the extractor between batches,
+so a modal operator can stop it with Esc; the blocking operators pass none."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from ..core.bones import Bones, skeleton_to_bones
+from ..core.errors import Cancelled, SliceRigError
+from ..core.skeleton import extract_skeleton
+from ..core.weights import bind_weights
+from . import blender_io as io
+
+Cancel = Callable[[], bool]
+
+
+# ------------------------------------------------------------------- selection, polls
+
+
+def candidates(context) -> list:
+    """Selected objects (or the active one if none is selected), each replaced by the scan
+    it belongs to when it is our armature or preview; sorted by name, no duplicates."""
+    objs = list(context.selected_objects or ())
+    if not objs and context.active_object is not None:
+        objs = [context.active_object]
+    seen = {}
+    for obj in objs:
+        src = io.source_of(obj)
+        seen[src.name] = src
+    return [seen[k] for k in sorted(seen)]
+
+
+def poll(cls, context, need: Callable | None = None, need_message: str = "") -> bool:
+    """Shared poll: Object Mode, something usable selected, and what the step `need`s."""
+    if context.mode != "OBJECT":
+        cls.poll_message_set("Switch to Object Mode first (Tab)")
+        return False
+    objs = candidates(context)
+    if not objs:
+        cls.poll_message_set("Select a mesh or point cloud (the scan) first")
+        return False
+    usable = [o for o in objs if io.why_not_source(o) is None]
+    if not usable:
+        cls.poll_message_set(io.why_not_source(objs[0]))
+        return False
+    if need is not None and not any(need(o) for o in usable):
+        cls.poll_message_set(need_message)
+        return False
+    return True
+
+
+def _usable(objs, extra: Callable | None = None) -> tuple[list, list[str]]:
+    """(objects to process, warnings for the ones skipped because of their type)."""
+    keep, skipped = [], []
+    for obj in objs:
+        reason = io.why_not_source(obj)
+        if reason is None:
+            keep.append(obj)
+        elif obj.mode != "OBJECT":
+            raise SliceRigError(reason)
+        else:
+            skipped.append(f"Skipped {reason}")
+    if not keep:
+        raise SliceRigError(skipped[0][len("Skipped "):] if skipped else "Select a mesh or point cloud first")
+    if extra is not None:
+        for obj in keep:
+            reason = extra(obj)
+            if reason:
+                raise SliceRigError(reason)
+    return keep, skipped
+
+
+def _named(obj, ex: SliceRigError) -> SliceRigError:
+    if isinstance(ex, Cancelled) or str(ex).startswith(f"'{obj.name}'"):
+        return ex
+    return SliceRigError(f"'{obj.name}': {ex}")
+
+
+# ----------------------------------------------------------------------------- progress
+
+
+class Progress:
+    """window_manager.progress_* over a batch: `part(i, n)` maps one object's 0..1 onto
+    its share of the whole. Works headless too (it is then silent)."""
+
+    def __init__(self, context):
+        self.wm = context.window_manager
+
+    def __enter__(self) -> Progress:
+        self.wm.progress_begin(0, 1000)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.wm.progress_end()
+
+    def part(self, index: int, count: int, lo: float = 0.0, hi: float = 1.0):
+        def update(fraction: float, message: str = "") -> None:
+            f = lo + (hi - lo) * min(max(float(fraction), 0.0), 1.0)
+            self.wm.progress_update(int(1000 * (index + f) / max(count, 1)))
+        return update
+
+
+# ------------------------------------------------------------------------------ results
+
+
+@dataclass
+class Outcome:
+    """What one object got, for the operator's report line."""
+
+    name: str
+    points: int = 0
+    nodes: int | None = None
+    junctions: int | None = None
+    bones: int | None = None
+    unweighted: int | None = None
+    seconds: float = 0.0
+    note: str = ""
+    started: float = field(default_factory=time.perf_counter, repr=False)
+
+    def line(self) -> str:
+        if self.note:
+            return f"{self.name}: {self.note}"
+        parts = [f"{self.points} points"]
+        if self.nodes is not None:
+            parts.append(f"{self.nodes} skeleton nodes, {self.junctions} junctions")
+        if self.bones is not None:
+            parts.append(f"{self.bones} bones")
+        if self.unweighted is not None:
+            parts.append(f"{self.unweighted} unweighted points")
+        return f"{self.name}: " + ", ".join(parts) + f" in {self.seconds:.1f} s"
+
+
+def _extract(obj, params, update, cancel: Cancel | None):
+    points, normals = io.read_points(obj)
+    try:
+        skeleton = extract_skeleton(points, normals, params, progress=update, cancel=cancel)
+    except SliceRigError as ex:
+        raise _named(obj, ex) from None
+    return points, skeleton
+
+
+def _bones(obj, nodes, edges, radius, bone_length: float) -> Bones:
+    try:
+        bones = skeleton_to_bones(nodes, edges, radius, bone_length=bone_length)
+    except SliceRigError as ex:
+        raise _named(obj, ex) from None
+    io.check_bones(obj, bones)
+    return bones
+
+
+def _weights(obj, points, stored, bones: Bones):
+    try:
+        return bind_weights(points, stored.point_ptr, stored.point_idx, stored.slice_centre,
+                            stored.slice_radius, bones)
+    except SliceRigError as ex:
+        raise _named(obj, ex) from None
+
+
+def _mark_source(obj, state: str) -> None:
+    obj.slice_rig.role = "SOURCE"
+    obj.slice_rig.state = state
+
+
+# -------------------------------------------------------------------------------- steps
+
+
+def extract(context, objs, settings, progress: Progress, cancel: Cancel | None = None):
+    """Skeleton + preview for every object; returns (outcomes, warnings)."""
+    objs, warnings = _usable(objs)
+    params = settings.skeleton_params()
+    params.check()
+    computed = []
+    for i, obj in enumerate(objs):
+        out = Outcome(obj.name)
+        points, skeleton = _extract(obj, params, progress.part(i, len(objs)), cancel)
+        out.points, out.nodes, out.junctions = len(points), len(skeleton.nodes), skeleton.junctions
+        computed.append((obj, skeleton, out))
+    for obj, skeleton, out in computed:
+        io.store_skeleton(obj, skeleton)
+        io.write_preview(context, obj, io.load_skeleton(obj))
+        _mark_source(obj, "EXTRACTED" if io.our_armature(obj) is None else obj.slice_rig.state)
+        out.seconds = time.perf_counter() - out.started
+    return [c[2] for c in computed], warnings
+
+
+def build(context, objs, settings, progress: Progress):
+    """An armature from each object's stored skeleton; an old binding goes with the old bones."""
+    def ready(obj):
+        if not io.has_skeleton(obj):
+            return f"'{obj.name}' has no skeleton yet: run Extract Skeleton first"
+        return io.why_not_editable(context, obj)
+
+    objs, warnings = _usable(objs, ready)
+    computed = []
+    for i, obj in enumerate(objs):
+        out = Outcome(obj.name, points=io.point_count(obj))
+        stored = io.load_skeleton(obj)
+        bones = _bones(obj, stored.nodes, stored.edges, stored.radius, settings.bone_length)
+        out.nodes, out.junctions, out.bones = len(stored.nodes), _junctions(stored.edges, len(stored.nodes)), len(bones.names)
+        computed.append((obj, bones, out))
+        progress.part(i, len(objs))(1.0)
+    for obj, bones, out in computed:
+        io.remove_weights(obj)
+        io.build_armature(context, obj, bones)
+        _mark_source(obj, "BUILT")
+        out.seconds = time.perf_counter() - out.started
+    return [c[2] for c in computed], warnings
+
+
+def bind(context, objs, progress: Progress, rebind: bool = False):
+    """Weights from the stored slices and the armature's bones as they are now."""
+
+    def ready(obj):
+        if rebind and obj.slice_rig.state != "BOUND":
+            return f"'{obj.name}' is not bound yet: use Bind first"
+        if io.our_armature(obj) is None:
+            return f"'{obj.name}' has no Slice Rig armature: run Build Armature first"
+        if not io.has_skeleton(obj):
+            return f"'{obj.name}' has no stored slices: run Extract Skeleton first"
+        return io.why_not_bindable(obj)
+
+    objs, warnings = _usable(objs, ready)
+    computed = []
+    for i, obj in enumerate(objs):
+        out = Outcome(obj.name)
+        stored = io.load_skeleton(obj)
+        io.check_unchanged(obj, stored)
+        arm = io.our_armature(obj)
+        bones = io.read_bones(arm)
+        if not io.deforming(bones):
+            raise SliceRigError(f"'{arm.name}' has no deforming bones left to bind to: "
+                                "add a bone or enable Deform on one, then bind again")
+        io.check_groups(obj, io.deforming(bones))
+        points, _ = io.read_points(obj)
+        weights = _weights(obj, points, stored, bones)
+        out.points, out.bones, out.unweighted = len(points), len(bones.names), int(weights.fallback)
+        computed.append((obj, arm, bones, weights, out))
+        progress.part(i, len(objs))(1.0)
+    for obj, arm, bones, weights, out in computed:
+        io.write_weights(obj, arm, bones, weights.bone, weights.weight)
+        _mark_source(obj, "BOUND")
+        out.seconds = time.perf_counter() - out.started
+    return [c[4] for c in computed], warnings
+
+
+def auto(context, objs, settings, progress: Progress, cancel: Cancel | None = None):
+    """Extract, build and bind in one go; nothing is written unless all objects succeed."""
+    objs, warnings = _usable(objs, lambda o: io.why_not_bindable(o) or io.why_not_editable(context, o))
+    params = settings.skeleton_params()
+    params.check()
+    computed = []
+    for i, obj in enumerate(objs):
+        out = Outcome(obj.name)
+        points, skeleton = _extract(obj, params, progress.part(i, len(objs), 0.0, 0.9), cancel)
+        bones = _bones(obj, skeleton.nodes, skeleton.edges, skeleton.radius, settings.bone_length)
+        weights = _weights(obj, points, skeleton, bones)
+        progress.part(i, len(objs))(1.0)
+        out.points, out.nodes, out.junctions = len(points), len(skeleton.nodes), skeleton.junctions
+        out.bones, out.unweighted = len(bones.names), int(weights.fallback)
+        computed.append((obj, skeleton, bones, weights, out))
+    for obj, skeleton, bones, weights, out in computed:
+        io.check_groups(obj, io.deforming(bones))
+    for obj, skeleton, bones, weights, out in computed:
+        io.store_skeleton(obj, skeleton)
+        io.write_preview(context, obj, io.load_skeleton(obj))
+        io.remove_weights(obj)
+        arm = io.build_armature(context, obj, bones)
+        io.write_weights(obj, arm, bones, weights.bone, weights.weight)
+        _mark_source(obj, "BOUND")
+        out.seconds = time.perf_counter() - out.started
+    return [c[4] for c in computed], warnings
+
+
+def remove(context, objs):
+    """Everything Slice Rig made for each object; returns (outcomes, warnings)."""
+    objs, warnings = _usable(objs)
+    outs = []
+    for obj in objs:
+        arm = io.our_armature(obj)
+        made = [f"armature '{arm.name}' ({len(arm.data.bones)} bones)"] if arm else []
+        if obj.type == "MESH" and obj.slice_rig.groups:
+            made.append(f"{len(obj.slice_rig.groups)} vertex groups and the Armature modifier")
+        if obj.slice_rig.skeleton is not None:
+            made.append("the skeleton preview")
+        io.remove_all(obj)
+        outs.append(Outcome(obj.name, note="removed " + (", ".join(made) or "the stored skeleton")))
+    return outs, warnings
+
+
+def _junctions(edges: np.ndarray, n: int) -> int:
+    return int(np.sum(np.bincount(edges.ravel(), minlength=n) >= 3))
+
+
+def run(op, context, work: Callable[[Progress], tuple[list, list[str]]]) -> set[str]:
+    """Run `work(progress)` for an operator: a SliceRigError becomes one ERROR report and
+    {'CANCELLED'} (the work raises before it writes anything); otherwise one INFO line per
+    object, and a WARNING per skipped object."""
+    try:
+        with Progress(context) as progress:
+            outcomes, warnings = work(progress)
+    except SliceRigError as ex:
+        op.report({"ERROR"}, str(ex))
+        return {"CANCELLED"}
+    for warning in warnings:
+        op.report({"WARNING"}, warning)
+    for outcome in outcomes:
+        op.report({"INFO"}, outcome.line())
+    return {"FINISHED"}

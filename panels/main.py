@@ -1,0 +1,66 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The sidebar panel (View3D > Sidebar > Slice Rig)."""
+
+import bpy
+
+from .properties import ADVANCED
+
+
+class VIEW3D_PT_slice_rig_main(bpy.types.Panel):
+    """Turn a scan into a skeleton, an armature and vertex weights"""
+
+    bl_label = "Slice Rig"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "Slice Rig"
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        settings = context.scene.slice_rig
+
+        col = layout.column()
+        col.prop(settings, "thickness", text="Slice Thickness")
+        col.prop(settings, "angle_step")
+        col.prop(settings, "bone_length", text="Bone Length (radii)")
+
+        layout.operator("object.slice_rig_auto", icon="ARMATURE_DATA")
+        col = layout.column(align=True)
+        col.operator("object.slice_rig_extract", icon="OUTLINER_DATA_CURVES")
+        col.operator("object.slice_rig_build", icon="BONE_DATA")
+        col.operator("object.slice_rig_bind", icon="GROUP_VERTEX")
+        col.operator("object.slice_rig_rebind", icon="FILE_REFRESH")
+        col.operator("object.slice_rig_remove", icon="TRASH")
+
+        obj = context.active_object
+        if obj is not None:
+            state = obj.slice_rig
+            source = state.source if state.role in {"SKELETON", "ARMATURE"} and state.source else obj
+            box = layout.box()
+            box.use_property_split = False
+            row = box.row()
+            row.label(text=source.name, icon="OBJECT_DATA")
+            row.label(text=source.slice_rig.bl_rna.properties["state"].enum_items[source.slice_rig.state].name)
+            if source.slice_rig.armature is not None:
+                box.label(text=f"Armature: {source.slice_rig.armature.name}", icon="ARMATURE_DATA")
+
+
+class VIEW3D_PT_slice_rig_advanced(bpy.types.Panel):
+    """Finer control over the cutting planes and the skeleton tree"""
+
+    bl_label = "Advanced"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "Slice Rig"
+    bl_parent_id = "VIEW3D_PT_slice_rig_main"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        settings = context.scene.slice_rig
+        col = layout.column()
+        for name in ADVANCED:
+            col.prop(settings, name)

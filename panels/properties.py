@@ -1,0 +1,135 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Property groups: the rig settings (Scene.slice_rig) and the per-object rig state
+(Object.slice_rig). Defaults come from SkeletonParams so that core and UI never drift."""
+
+import dataclasses
+import math
+
+import bpy
+from bpy.props import (
+    BoolProperty,
+    CollectionProperty,
+    EnumProperty,
+    FloatProperty,
+    IntProperty,
+    PointerProperty,
+    StringProperty,
+)
+
+from ..core.params import SkeletonParams
+
+_DEFAULTS = SkeletonParams()
+BONE_LENGTH_DEFAULT = 2.5
+
+
+def _advanced(defaults: SkeletonParams) -> dict:
+    """UI for the extractor's finer parameters, only for those SkeletonParams has (the
+    core owns the list and the checks; a field without UI here keeps its default)."""
+    have = {f.name for f in dataclasses.fields(SkeletonParams)}
+    table = {
+        "neighbours": lambda d: IntProperty(
+            name="Neighbours", description="Points used to estimate normals and borders around each point",
+            default=d, min=6, soft_max=64),
+        "ball": lambda d: FloatProperty(
+            name="Search Ball", description="Size of the neighbourhood each cutting plane looks at, "
+            "in sample spacings; larger holds thicker cross-sections but is slower", default=d, min=0.0, soft_max=20.0),
+        "seeds": lambda d: IntProperty(
+            name="Seed Points", description="How many points get a cutting plane (an even subsample of the scan)",
+            default=d, min=1, soft_max=20000),
+        "seed_spacing": lambda d: FloatProperty(
+            name="Seed Spacing", description="Distance between the points that get a cutting plane, in local radii",
+            default=d, min=0.0, soft_max=3.0),
+        "prune": lambda d: FloatProperty(
+            name="Prune Twigs", description="Side branches shorter than this many junction radii are noise and removed",
+            default=d, min=0.0, soft_max=10.0),
+        "merge": lambda d: FloatProperty(
+            name="Merge Junctions", description="Junctions closer than this many local radii become one joint",
+            default=d, min=0.0, soft_max=5.0),
+        "smooth": lambda d: IntProperty(
+            name="Smoothing Passes", description="Smoothing passes along each skeleton chain",
+            default=d, min=0, soft_max=100),
+        "max_points": lambda d: IntProperty(
+            name="Plane Points", description="Cutting planes are evaluated on at most this many "
+            "representative points; more is slower", default=d, min=1, soft_max=200000),
+    }
+    return {name: make(getattr(defaults, name)) for name, make in table.items() if name in have}
+
+
+ADVANCED = tuple(_advanced(_DEFAULTS))
+
+
+class SLICE_RIG_PG_settings(bpy.types.PropertyGroup):
+    """How skeletons, bones and weights are made for the objects of this scene."""
+
+    __annotations__ = {
+        "thickness": FloatProperty(
+            name="Slice Thickness",
+            description="Thickness of each cutting slab; 0 picks it from the point spacing",
+            default=0.0, min=0.0, soft_max=1.0, subtype="DISTANCE", unit="LENGTH", precision=4),
+        "angle_step": FloatProperty(
+            name="Angle Step",
+            description="Angle between candidate cutting planes in both sweeps; smaller is slower and finer",
+            default=math.radians(_DEFAULTS.angle_step), min=math.radians(0.5), max=math.radians(30.0),
+            subtype="ANGLE"),
+        "bone_length": FloatProperty(
+            name="Bone Length",
+            description="Target bone length, in local tube radii (a leg 4 cm thick with 2.5 gives 5 cm bones)",
+            default=BONE_LENGTH_DEFAULT, min=0.5, max=50.0),
+        **_advanced(_DEFAULTS),
+    }
+
+    def skeleton_params(self) -> SkeletonParams:
+        """The extractor's parameters from these settings (SkeletonParams.check() judges them)."""
+        values = {name: getattr(self, name) for name in ADVANCED}
+        return SkeletonParams(
+            thickness=self.thickness if self.thickness > 0 else None,
+            angle_step=math.degrees(self.angle_step),
+            **values,
+        )
+
+
+class SLICE_RIG_PG_group(bpy.types.PropertyGroup):
+    """One vertex group that Slice Rig wrote (the name is the bone's)."""
+
+
+def _is_armature(self, obj) -> bool:
+    return obj.type == "ARMATURE"
+
+
+class SLICE_RIG_PG_object(bpy.types.PropertyGroup):
+    """What Slice Rig made for (or from) this object.
+
+    The stored skeleton and slice correspondences live as ID-property arrays inside this
+    group (see operators/blender_io.py): they are saved with the .blend and restored by
+    undo, and Rebind uses them without extracting again."""
+
+    role: EnumProperty(
+        name="Role",
+        items=(
+            ("NONE", "None", "Not touched by Slice Rig"),
+            ("SOURCE", "Scan", "A scan or mesh that Slice Rig rigs"),
+            ("SKELETON", "Skeleton Preview", "The skeleton preview of a scan"),
+            ("ARMATURE", "Armature", "The armature Slice Rig built for a scan"),
+        ),
+        default="NONE",
+    )
+    state: EnumProperty(
+        name="State",
+        items=(
+            ("NONE", "Not Rigged", "No skeleton yet"),
+            ("EXTRACTED", "Skeleton", "Skeleton extracted"),
+            ("BUILT", "Armature", "Armature built, not bound"),
+            ("BOUND", "Bound", "Armature built and weights bound"),
+        ),
+        default="NONE",
+    )
+    source: PointerProperty(name="Source", type=bpy.types.Object,
+                            description="The scan this skeleton or armature was made from")
+    armature: PointerProperty(name="Armature", type=bpy.types.Object, poll=_is_armature,
+                              description="The armature Slice Rig built for this object")
+    skeleton: PointerProperty(name="Skeleton Preview", type=bpy.types.Object,
+                              description="The skeleton preview object of this scan")
+    modifier: StringProperty(name="Modifier", description="Name of the Armature modifier Slice Rig added")
+    parented: BoolProperty(name="Parented", description="Slice Rig parented this object to its armature")
+    groups: CollectionProperty(type=SLICE_RIG_PG_group, name="Vertex Groups",
+                               description="The vertex groups Slice Rig wrote; other groups are never touched")

@@ -1,0 +1,367 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The demo: rig a scan with one click, animate it, and write what a user would keep.
+
+    python -m slice_rig.pipeline.demo [SCAN] [--out DIR]      (bash tools/demo.sh [SCAN])
+
+Without SCAN the built-in quadruped sample (20 000 points) is used. SCAN may be .ply,
+.obj, .stl, .glb/.gltf (Blender's importers) or .off, .xyz, .pts, .txt, .asc (Slice Rig's
+reader, as a vertex-only mesh). The add-on is registered in this process, Auto Rig runs
+through bpy.ops like a click in the sidebar, then legs swing and the tail wags over a
+24-frame cycle. Written to DIR (default ./out):
+
+- <name>.blend  the scene: scan, armature, skeleton preview, the action;
+- <name>.glb    glTF binary with the skinned scan and the animation. A vertex-only
+                mesh has no triangles, so it is exported with the exporter's "Loose
+                Points" option (use_mesh_vertices): a POINTS primitive with joints and
+                weights, which Blender's importer reads back as a vertex-only mesh;
+- rest.png, posed.png  Workbench renders with an auto-framed camera. Loose vertices do
+                not render, so a vertex-only scan gets a display-only Geometry Nodes
+                modifier after the Armature modifier ("Mesh to Points", small spheres);
+                it is in the .blend too (the cloud is visible there) but not in the glTF
+                (written before it is added: the glTF exporter drops the skin of a mesh
+                with a Geometry Nodes modifier, so remove it before exporting yourself).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..core.errors import SliceRigError
+
+IMPORTERS = {".ply": "ply", ".obj": "obj", ".stl": "stl", ".glb": "gltf", ".gltf": "gltf"}
+POINT_FILES = {".off", ".xyz", ".pts", ".txt", ".asc"}
+CYCLE = 24  # frames of one walk cycle (1 s at 24 fps)
+LEG_SWING = math.radians(25.0)
+TAIL_WAG = math.radians(40.0)
+HEAD_TURN = math.radians(15.0)
+
+
+def parse(argv) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(prog="python -m slice_rig.pipeline.demo", description=__doc__.split("\n\n")[0])
+    ap.add_argument("scan", nargs="?", help="scan file (default: the built-in quadruped sample)")
+    ap.add_argument("--out", default="out", help="output folder (default: ./out)")
+    ap.add_argument("--points", type=int, default=20000, help="points of the built-in sample")
+    ap.add_argument("--up", choices=("x", "y", "z"), default="z",
+                    help="the scan's up axis (many .off/.xyz files are y-up; Blender's importers convert)")
+    ap.add_argument("--resolution", default="960x720", help="preview image size, WIDTHxHEIGHT")
+    ap.add_argument("--no-render", action="store_true", help="skip the preview images")
+    return ap.parse_args(argv)
+
+
+# --------------------------------------------------------------------------------- input
+
+
+def _link_cloud(bpy, name: str, points: np.ndarray):
+    mesh = bpy.data.meshes.new(name)
+    mesh.vertices.add(len(points))
+    mesh.vertices.foreach_set("co", np.asarray(points, dtype=np.float32).ravel())
+    mesh.update()
+    obj = bpy.data.objects.new(name, mesh)
+    bpy.context.scene.collection.objects.link(obj)
+    return obj
+
+
+def load_scan(bpy, path: str | None, n_points: int):
+    """The scan as one mesh object in an empty scene."""
+    if path is None:
+        from ..core.samples import quadruped_cloud
+
+        return _link_cloud(bpy, "quadruped", quadruped_cloud(n_points).points)
+    p = Path(path)
+    if not p.is_file():
+        raise SliceRigError(f"No such scan file: {p}")
+    ext = p.suffix.lower()
+    if ext in POINT_FILES:
+        from ..core.pointio import read_points
+
+        points, _ = read_points(p)
+        return _link_cloud(bpy, p.stem, points)
+    kind = IMPORTERS.get(ext)
+    if kind is None:
+        known = ", ".join(sorted(set(IMPORTERS) | POINT_FILES))
+        raise SliceRigError(f"Cannot read {p.name}: use one of {known}")
+    importer = {
+        "ply": bpy.ops.wm.ply_import, "obj": bpy.ops.wm.obj_import,
+        "stl": bpy.ops.wm.stl_import, "gltf": bpy.ops.import_scene.gltf,
+    }[kind]
+    importer(filepath=str(p))
+    meshes = [o for o in bpy.context.scene.objects if o.type == "MESH"]
+    if not meshes:
+        raise SliceRigError(f"{p.name} holds no mesh")
+    for o in list(bpy.context.scene.objects):  # an imported rig or empties would get in the way
+        if o.type != "MESH":
+            bpy.data.objects.remove(o)
+    for o in meshes:
+        world = o.matrix_world.copy()
+        o.parent = None
+        o.matrix_world = world
+        for mod in list(o.modifiers):
+            o.modifiers.remove(mod)
+        o.vertex_groups.clear()
+    _select(bpy, meshes)
+    if len(meshes) > 1:
+        bpy.ops.object.join()
+    obj = bpy.context.view_layer.objects.active
+    obj.name = p.stem
+    return obj
+
+
+def _select(bpy, objs) -> None:
+    for o in bpy.context.view_layer.objects:
+        o.select_set(False)
+    for o in objs:
+        o.select_set(True)
+    bpy.context.view_layer.objects.active = objs[0]
+
+
+def world_points(obj) -> np.ndarray:
+    co = np.empty(len(obj.data.vertices) * 3, dtype=np.float32)
+    obj.data.vertices.foreach_get("co", co)
+    m = np.array(obj.matrix_world)
+    return co.reshape(-1, 3).astype(np.float64) @ m[:3, :3].T + m[:3, 3]
+
+
+def spacing(points: np.ndarray, rng=np.random.default_rng(0)) -> float:
+    """Median distance to the nearest other point (from a sample: no index needed)."""
+    pool = points if len(points) <= 40000 else points[rng.choice(len(points), 40000, replace=False)]
+    probe = pool[rng.choice(len(pool), min(300, len(pool)), replace=False)]
+    d = np.linalg.norm(probe[:, None] - pool[None], axis=2)
+    d[d == 0] = np.inf
+    return float(np.median(d.min(axis=1))) * math.sqrt(len(pool) / len(points))
+
+
+# ---------------------------------------------------------------------------------- pose
+
+
+def limbs(arm) -> list[list[str]]:
+    """Bone chains from a leaf up to where the tree branches (or to the root)."""
+    out = []
+    for leaf in (b for b in arm.data.bones if not b.children):
+        chain = [leaf]
+        while chain[-1].parent is not None and len(chain[-1].parent.children) == 1:
+            chain.append(chain[-1].parent)
+        out.append([b.name for b in reversed(chain)])
+    return out
+
+
+def _body_axes(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(long, lateral, up) unit vectors: up is the world's Z, long the main horizontal axis."""
+    flat = points[:, :2] - points[:, :2].mean(axis=0)
+    _, _, vt = np.linalg.svd(flat[:: max(1, len(flat) // 20000)], full_matrices=False)
+    long = np.array([vt[0, 0], vt[0, 1], 0.0])
+    up = np.array([0.0, 0.0, 1.0])
+    return long, np.cross(up, long), up
+
+
+def _key_rotation(bpy, arm, name: str, axis_world: np.ndarray, angle: float, frame: int) -> None:
+    from mathutils import Quaternion, Vector
+
+    pb = arm.pose.bones[name]
+    rest = (arm.matrix_world @ arm.data.bones[name].matrix_local).to_3x3()
+    local_axis = rest.inverted() @ Vector(axis_world)
+    pb.rotation_mode = "QUATERNION"
+    pb.rotation_quaternion = Quaternion(local_axis.normalized(), angle)
+    pb.keyframe_insert("rotation_quaternion", frame=frame)
+
+
+def animate(bpy, obj, arm) -> dict:
+    """A 24-frame cycle: legs (limbs ending lowest) swing in a trot, the thinnest other
+    limb (the tail, if there is one besides the head) wags; a skeleton without a tail
+    branch turns its head instead. Returns what was posed."""
+    points = world_points(obj)
+    long, lateral, up = _body_axes(points)
+    centre = points.mean(axis=0)
+    z_lo, z_hi = points[:, 2].min(), points[:, 2].max()
+    m = np.array(arm.matrix_world)
+
+    def world(v):
+        return m[:3, :3] @ np.array(v) + m[:3, 3]
+
+    chains = limbs(arm)
+    tip_z = [world(arm.data.bones[c[-1]].tail_local)[2] for c in chains]
+    legs = [c for c, z in zip(chains, tip_z) if z < z_lo + 0.15 * (z_hi - z_lo)]
+    others = [c for c in chains if c not in legs]
+    tail = head = None
+    if len(others) >= 2:  # head and tail: the tail is the thinner, i.e. has the shorter bones
+        tail = min(others, key=lambda c: np.mean([arm.data.bones[b].length for b in c]))
+    elif others:
+        head = others[0]
+
+    scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = 1, CYCLE
+    scene.render.fps = 24
+    for k in range(5):
+        frame = 1 + k * CYCLE // 4
+        for leg in legs:
+            foot = world(arm.data.bones[leg[-1]].tail_local) - centre  # a leg may start on the spine
+            phase = np.sign(foot @ long) * np.sign(foot @ lateral) or 1.0  # a trot: diagonal pairs
+            _key_rotation(bpy, arm, leg[0], lateral, phase * LEG_SWING * math.cos(math.pi * k / 2), frame)
+        if tail is not None:
+            for name in tail:
+                _key_rotation(bpy, arm, name, up, TAIL_WAG / len(tail) * math.cos(math.pi * k), frame)
+        if head is not None:
+            _key_rotation(bpy, arm, head[0], up, HEAD_TURN * math.cos(math.pi * k / 2), frame)
+    scene.frame_set(1)
+    return {"legs": [c[0] for c in legs], "tail": tail or [], "head": head or []}
+
+
+# -------------------------------------------------------------------------------- output
+
+
+def show_points(bpy, obj, radius: float) -> None:
+    """Display-only Geometry Nodes 'Mesh to Points' after the Armature modifier, so a
+    vertex-only scan is visible in the viewport and in renders."""
+    group = bpy.data.node_groups.new("Slice Rig Demo Points", "GeometryNodeTree")
+    group.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
+    group.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
+    gin, gout = group.nodes.new("NodeGroupInput"), group.nodes.new("NodeGroupOutput")
+    to_points = group.nodes.new("GeometryNodeMeshToPoints")
+    to_points.inputs["Radius"].default_value = radius
+    group.links.new(gin.outputs[0], to_points.inputs["Mesh"])
+    group.links.new(to_points.outputs["Points"], gout.inputs[0])
+    mod = obj.modifiers.new("Show Points", "NODES")
+    mod.node_group = group
+
+
+def frame_camera(bpy, points: np.ndarray, aspect: float):
+    """An orthographic camera looking at the scan's side, a little from the front and above."""
+    from mathutils import Vector
+
+    centre = (points.min(axis=0) + points.max(axis=0)) / 2
+    long, lateral, up = _body_axes(points)
+    if long @ np.array([1.0, 1.0, 0.0]) < 0:  # the sample faces +x: keep that view
+        long, lateral = -long, -lateral
+    view = 0.55 * long - 1.0 * lateral + 0.45 * up
+    view /= np.linalg.norm(view)
+    right = np.cross(-view, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    upv = np.cross(right, -view)
+    rel = points[:: max(1, len(points) // 20000)] - centre
+    half_w, half_h = np.abs(rel @ right).max(), np.abs(rel @ upv).max()
+    size = float(np.linalg.norm(points.max(axis=0) - points.min(axis=0)))
+    cam_data = bpy.data.cameras.new("Demo Camera")
+    cam_data.type = "ORTHO"
+    cam_data.ortho_scale = 2.2 * max(half_w, half_h * aspect)
+    cam_data.clip_end = 10 * size + 10
+    cam = bpy.data.objects.new("Demo Camera", cam_data)
+    bpy.context.scene.collection.objects.link(cam)
+    cam.location = Vector(centre + view * 2 * size)
+    cam.rotation_euler = Vector(-view).to_track_quat("-Z", "Y").to_euler()
+    bpy.context.scene.camera = cam
+    return cam
+
+
+def render(bpy, path: Path) -> None:
+    scene = bpy.context.scene
+    scene.render.filepath = str(path)
+    scene.render.image_settings.file_format = "PNG"
+    bpy.ops.render.render(write_still=True)
+
+
+def setup_render(bpy, obj, width: int, height: int) -> None:
+    scene = bpy.context.scene
+    scene.render.engine = "BLENDER_WORKBENCH"
+    scene.render.resolution_x, scene.render.resolution_y = width, height
+    scene.render.resolution_percentage = 100
+    scene.display.shading.light = "STUDIO"
+    scene.display.shading.color_type = "OBJECT"
+    obj.color = (0.85, 0.55, 0.3, 1.0)
+    world = bpy.data.worlds.new("Demo World")
+    world.color = (0.92, 0.92, 0.92)
+    scene.world = world
+
+
+def _fallback_engine(bpy) -> None:
+    engines = [e.identifier for e in bpy.types.RenderSettings.bl_rna.properties["engine"].enum_items]
+    bpy.context.scene.render.engine = next(e for e in ("BLENDER_EEVEE_NEXT", "BLENDER_EEVEE") if e in engines)
+
+
+# ---------------------------------------------------------------------------------- main
+
+
+def run(args) -> Path:
+    import bpy
+
+    out = Path(args.out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
+    obj = load_scan(bpy, args.scan, args.points)
+    if args.up != "z":  # an object rotation: the rig works in world space, the data stays
+        obj.rotation_euler = (math.pi / 2, 0.0, 0.0) if args.up == "y" else (0.0, -math.pi / 2, 0.0)
+        bpy.context.view_layer.update()
+    name = obj.name
+    n = len(obj.data.vertices)
+    vertex_only = len(obj.data.polygons) == 0
+    print(f"scan: {name}, {n} points{' (vertex-only)' if vertex_only else ''}", flush=True)
+
+    _select(bpy, [obj])
+    result = bpy.ops.object.slice_rig_auto()
+    if result != {"FINISHED"}:
+        raise SliceRigError(f"Auto Rig did not finish: {result}")
+    arm = obj.slice_rig.armature
+    posed = animate(bpy, obj, arm)
+    print(f"rigged in {time.perf_counter() - start:.1f} s: {len(arm.data.bones)} bones; "
+          f"legs {', '.join(posed['legs']) or 'none found'}; "
+          + (f"tail {', '.join(posed['tail'])}" if posed["tail"] else
+             "no tail branch in the skeleton" + (f", head {posed['head'][0]} turns instead" if posed["head"] else "")),
+          flush=True)
+
+    # glTF first: the exporter drops the skin of a mesh that has a Geometry Nodes modifier
+    _select(bpy, [obj, arm])
+    glb = out / f"{name}.glb"
+    bpy.ops.export_scene.gltf(filepath=str(glb), export_format="GLB", use_selection=True,
+                              use_mesh_vertices=vertex_only, export_animations=True)
+    points = world_points(obj)
+    if vertex_only:
+        show_points(bpy, obj, 0.8 * spacing(points))
+    blend = out / f"{name}.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend), copy=True)
+    written = [blend, glb]
+
+    if not args.no_render:
+        width, height = (int(v) for v in args.resolution.lower().split("x"))
+        setup_render(bpy, obj, width, height)
+        frame_camera(bpy, points, width / height)
+        for png, pose in ((out / "rest.png", "REST"), (out / "posed.png", "POSE")):
+            arm.data.pose_position = pose
+            try:
+                render(bpy, png)
+            except RuntimeError:
+                _fallback_engine(bpy)
+                render(bpy, png)
+            written.append(png)
+        arm.data.pose_position = "POSE"
+
+    for path in written:
+        print(f"  wrote {path}")
+    print(f"done in {time.perf_counter() - start:.1f} s; output folder: {out}", flush=True)
+    return out
+
+
+def main(argv=None) -> int:
+    args = parse(sys.argv[1:] if argv is None else argv)
+    import bpy
+
+    from .. import register, unregister
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    register()
+    try:
+        run(args)
+    except (SliceRigError, RuntimeError) as ex:  # an operator's ERROR report arrives as RuntimeError
+        print(f"slice_rig demo: {ex}", file=sys.stderr)
+        return 1
+    finally:
+        # bpy 4.5 hangs at interpreter exit while an add-on class is registered
+        unregister()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
