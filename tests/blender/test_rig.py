@@ -56,7 +56,7 @@ def rig(rigged_tube, request):
 # still leaks 1-2% of the bent bone's weight to the ring 1.1-1.4 r from the joint (tilted
 # slices reach that far), a 5-8% r error after a 60 degree bend. Beyond 1.5 r it is exact.
 WEIGHTS_LEAK = pytest.mark.xfail(
-    reason="core/weights: slices near a joint leak ~1-2% weight to points 1.1-1.4 r away", strict=False)
+    reason="core/weights: slices near a joint leak ~1-2% weight to points 1.1-1.4 r away", strict=True)
 BEND_CASES = pytest.mark.parametrize(
     "rig, reach",
     [("tube", 1.5), ("oval", 1.5),
