@@ -188,12 +188,10 @@ MODULE = {module!r}
 MARKER = {marker!r}
 
 def _points_at_checkout(entry):
+    # the repository itself, or a folder holding a `slice_rig` entry (.venv/path); the
+    # venv's own site-packages may live inside the checkout (.venv/) and must stay
     real = os.path.realpath(entry or os.getcwd())
-    return (
-        real == REPO_ROOT
-        or real.startswith(REPO_ROOT + os.sep)
-        or os.path.exists(os.path.join(real, {ext_id!r}))
-    )
+    return real == REPO_ROOT or os.path.exists(os.path.join(real, {ext_id!r}))
 
 # `python -I` already drops PYTHONPATH and the script's folder; the venv's .pth
 # (.venv/path, holding the slice_rig -> checkout symlink) is removed here, so only
