@@ -107,9 +107,12 @@ class Grid:
         for lo in range(0, len(queries), _CHUNK):
             q = queries[lo : lo + _CHUNK]
             todo = np.arange(len(q))
-            reach = 1
+            scan = self.cell  # half-width of the scanned cube, doubled until answered
             while len(todo):
-                rows, idx = self._candidates(q[todo], reach)
+                # far queries scan a coarser grid over the same points (same indices)
+                grid = self._for_radius(scan) if scan > 2.0 * self.cell else self
+                reach = int(np.ceil(scan / grid.cell - 1e-9))
+                rows, idx = grid._candidates(q[todo], reach)
                 counts = np.bincount(rows, minlength=len(todo))
                 d2 = np.sum((self.points[idx] - q[todo][rows]) ** 2, axis=1)
                 width = int(counts.max()) if len(counts) else 0
@@ -124,15 +127,15 @@ class Grid:
                 part = np.take_along_axis(part, order, axis=1)
                 pd = np.take_along_axis(pd, order, axis=1)
                 # answered once the k-th distance is inside the scanned cube of cells
-                cell_lo = self.origin + (self._cell_of(q[todo]) - reach) * self.cell
-                cell_hi = cell_lo + (2 * reach + 1) * self.cell
+                cell_lo = grid.origin + (grid._cell_of(q[todo]) - reach) * grid.cell
+                cell_hi = cell_lo + (2 * reach + 1) * grid.cell
                 margin = np.minimum(q[todo] - cell_lo, cell_hi - q[todo]).min(axis=1)
                 ok = (pd[:, -1] <= margin**2) | (counts >= len(self.points))
                 rows_ok = todo[ok]
                 out_i[lo + rows_ok] = np.take_along_axis(padi, part, axis=1)[ok]
                 out_d[lo + rows_ok] = np.sqrt(pd[ok])
                 todo = todo[~ok]
-                reach += 1
+                scan *= 2.0
         return out_i, out_d
 
 

@@ -137,7 +137,9 @@ def find_slices(levels: list[Level], params: SkeletonParams,
     radius = np.concatenate([c.radius for _, c, _ in accepted])
     extent = np.concatenate([c.extent for _, c, _ in accepted])
     level_of = np.concatenate([np.full(len(i), lv) for i, _, lv in accepted])
-    keep = _consensus(centre, radius)
+    # a cross-section's farthest point is about one radius out (1.5 for an oval); far
+    # more means the slice ran along the surface instead of across it
+    keep = _consensus(centre, radius) & (extent < 2.0 * radius)
     centre, normal, radius, extent, level_of = (a[keep] for a in (centre, normal, radius, extent, level_of))
     half = np.array([levels[lv].spacing for lv in level_of])
     if params.thickness is not None:
@@ -182,10 +184,15 @@ def _members(base: Level, centre: np.ndarray, normal: np.ndarray, extent: np.nda
     covered = np.zeros(len(base.points), bool)
     covered[idx] = True
     lost = np.flatnonzero(~covered)
-    if len(lost):
-        cgrid = Grid(centre, max(float(np.median(extent)), base.spacing))
-        nearest, _ = cgrid.knn(base.points[lost], 1)
-        rows = np.concatenate([rows, nearest[:, 0]])
+    if len(lost) and len(idx):
+        # a point no slab reached joins a slice of its nearest covered neighbour: a
+        # neighbour on the surface, never a centre across empty space
+        got = np.flatnonzero(covered)
+        first_of, first_at = np.unique(idx, return_index=True)
+        slice_of_point = np.full(len(base.points), -1)
+        slice_of_point[first_of] = rows[first_at]
+        nearest, _ = Grid(base.points[got], 2.0 * base.spacing).knn(base.points[lost], 1)
+        rows = np.concatenate([rows, slice_of_point[got[nearest[:, 0]]]])
         idx = np.concatenate([idx, lost])
     order = np.lexsort((idx, rows))
     rows, idx = rows[order], idx[order]
