@@ -72,9 +72,11 @@ def shared_point_edges(node_of_slice: np.ndarray, member_ptr: np.ndarray, member
 # ----------------------------------------------------------------------------- tree
 
 
-def minimum_spanning_forest(pos: np.ndarray, edges: np.ndarray) -> np.ndarray:
-    """Kruskal over the candidate edges, Euclidean weights: one tree per connected part."""
+def minimum_spanning_forest(pos: np.ndarray, edges: np.ndarray, keep_first: int = 0) -> np.ndarray:
+    """Kruskal over the candidate edges, Euclidean weights: one tree per connected part.
+    The first `keep_first` edges (a forest already) are taken before any other."""
     w = np.linalg.norm(pos[edges[:, 0]] - pos[edges[:, 1]], axis=1)
+    w[:keep_first] = -1.0
     parent = list(range(len(pos)))
 
     def find(a: int) -> int:
@@ -90,6 +92,15 @@ def minimum_spanning_forest(pos: np.ndarray, edges: np.ndarray) -> np.ndarray:
             parent[a] = b
             keep.append(e)
     return edges[np.array(keep, np.int64)] if keep else np.zeros((0, 2), np.int64)
+
+
+def _near_pairs(pos: np.ndarray, rad: np.ndarray) -> np.ndarray:
+    """Node pairs closer than 1.5 times the sum of their radii."""
+    reach = 1.5 * (rad + rad.max())
+    ptr, idx = Grid(pos, float(np.median(reach))).radius(pos, reach)
+    a = csr_rows(ptr)
+    ok = (a < idx) & (np.linalg.norm(pos[a] - pos[idx], axis=1) < 1.5 * (rad[a] + rad[idx]))
+    return np.stack([a[ok], idx[ok]], axis=1).astype(np.int64).reshape(-1, 2)
 
 
 def _adjacency(n: int, edges: np.ndarray) -> list[set[int]]:
@@ -241,6 +252,10 @@ def build_tree(slice_centre: np.ndarray, slice_radius: np.ndarray, slice_level: 
     length = np.linalg.norm(pos[cand[:, 0]] - pos[cand[:, 1]], axis=1)
     cand = cand[length <= 2.0 * np.maximum(rad[cand[:, 0]], rad[cand[:, 1]])]
     mst = minimum_spanning_forest(pos, cand)
+    # a part whose slices never overlap its neighbour's (the root of a thin tail, where
+    # no seed closed) would be a tree of its own: bridge the gap where it is short
+    near = _near_pairs(pos, rad)
+    mst = minimum_spanning_forest(pos, np.vstack([mst, near]), keep_first=len(mst))
     adj = _adjacency(len(pos), mst)
     prune_twigs(pos, rad, adj, prune)
     collapse_junctions(pos, rad, adj, merge)

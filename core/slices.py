@@ -114,6 +114,12 @@ def find_slices(levels: list[Level], params: SkeletonParams,
         r0 = np.median(rad[nb], axis=1)
     else:
         r0 = np.full(len(base.points), levels[coarse_lv].spacing)
+    # the coarse slices cannot see a part thinner than their spacing (a tail); there the
+    # neighbourhood is a line, and its spread across gives the radius instead
+    coarse = levels[coarse_lv]
+    thin_r = _line_radius(coarse)
+    nearest = Grid(coarse.points, 2.0 * coarse.spacing).knn(base.points, 1)[0][:, 0]
+    r0 = np.minimum(r0, thin_r[nearest])
     want = _level_for(r0 * params.seed_spacing / 0.5, levels)
 
     # 2. seeds: the points of each level where that level fits the local radius
@@ -147,6 +153,17 @@ def find_slices(levels: list[Level], params: SkeletonParams,
     progress(0.72, "collecting slice members")
     ptr, idx = _members(base, centre, normal, extent, half, check)
     return Slices(centre, normal, radius, level_of, ptr, idx)
+
+
+def _line_radius(level: Level, k: int = 48) -> np.ndarray:
+    """Radius of the tube where a point's k neighbours lie along a line (inf elsewhere):
+    around a thin tube the two small principal variances are r^2/2 each."""
+    idx, _ = level.grid.knn(level.points, min(k, len(level.points)))
+    nb = level.points[idx]
+    rel = nb - nb.mean(axis=1, keepdims=True)
+    vals = np.linalg.eigvalsh(np.einsum("nki,nkj->nij", rel, rel) / idx.shape[1])
+    line = vals[:, 1] < 0.25 * vals[:, 2]
+    return np.where(line, np.sqrt(vals[:, 0] + vals[:, 1]), np.inf)
 
 
 def _consensus(centre: np.ndarray, radius: np.ndarray) -> np.ndarray:
