@@ -23,7 +23,7 @@ class SkeletonParams:
     # twigs shorter than this many junction radii are noise and get pruned
     prune: float = 1.6
     # junctions closer than this many local radii are one joint
-    merge: float = 1.2
+    merge: float = 2.0
     # Laplacian smoothing passes along each chain
     smooth: int = 12
     # the planes are evaluated on at most this many representative points
