@@ -18,13 +18,14 @@ class SkeletonParams:
     neighbours: int = 16
     # radius of the search ball around a seed, in local radii (must hold a whole ring)
     ball: float = 3.5
-    # distance between seed points, in local radii
+    # seed and evaluation spacing: each part is cut on the finest pyramid level whose
+    # sample spacing is at least seed_spacing / 2 local radii (smaller: finer, slower)
     seed_spacing: float = 0.5
     # twigs shorter than this many junction radii are noise and get pruned
     prune: float = 1.6
     # junctions closer than this many local radii are one joint
     merge: float = 2.0
-    # Laplacian smoothing passes along each chain
+    # Taubin smoothing passes along each chain
     smooth: int = 12
     # the planes are evaluated on at most this many representative points
     max_points: int = 40_000

@@ -120,7 +120,7 @@ def find_slices(levels: list[Level], params: SkeletonParams,
     thin_r = _line_radius(coarse)
     nearest = Grid(coarse.points, 2.0 * coarse.spacing).knn(base.points, 1)[0][:, 0]
     r0 = np.minimum(r0, thin_r[nearest])
-    want = _level_for(r0 * params.seed_spacing / 0.5, levels)
+    want = _level_for(r0 * params.seed_spacing / SkeletonParams.seed_spacing, levels)
 
     # 2. seeds: the points of each level where that level fits the local radius
     picks = [want[lv.base] == i for i, lv in enumerate(levels)]
