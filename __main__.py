@@ -4,10 +4,13 @@
     skeleton IN OUT.json [--thickness L] [--angle-step DEG]
         Curve-skeleton of a point file (PLY, OFF, OBJ, XYZ) as JSON
         {"nodes": [[x,y,z],...], "edges": [[i,j],...], "radius": [...]}.
+    rig INPUT... --out DIR [--jobs N]
+        Rig scan files and folders headless through bpy (pipeline/batch.py): writes
+        DIR/<stem>.blend, .glb and .json per file, one progress line per file.
 
 Commands that need Blender import bpy inside their handler only, so that this module
-(and `import slice_rig`) never imports bpy. Exit status: 0 done, 2 bad input or usage
-(the message starts with `error:`), 130 interrupted.
+(and `import slice_rig`) never imports bpy. Exit status: 0 done, 1 some files of a batch
+failed, 2 bad input or usage (the message starts with `error:`), 130 interrupted.
 """
 
 from __future__ import annotations
@@ -41,9 +44,15 @@ def _cmd_skeleton(args: argparse.Namespace) -> int:
     return 0
 
 
-# Future commands go next to `skeleton` in _parser() and get a `_cmd_*` handler here:
-#   rig IN.blend|IN.ply ...   (issue 4) skeleton -> armature + weights through bpy; import
-#                             bpy (and ..operators) inside the handler, never at the top.
+def _cmd_rig(args: argparse.Namespace) -> int:
+    # bpy is imported by pipeline.batch inside the rigging itself (in this process for
+    # --jobs 1, else only in the worker processes), never at the top of a module.
+    from .pipeline import batch
+
+    return batch.run(args.inputs, args.out, jobs=args.jobs)
+
+
+# Future commands go next to `skeleton` and `rig` in _parser() and get a `_cmd_*` handler here:
 #   demo ...                  the built-in quadruped sample end to end.
 
 
@@ -63,6 +72,17 @@ def _parser() -> argparse.ArgumentParser:
     sk.add_argument("--angle-step", type=float, metavar="DEG",
                     help="angle step of the plane sweeps in degrees (default: 5)")
     sk.set_defaults(handler=_cmd_skeleton)
+
+    rig = commands.add_parser("rig", help="scan files or folders -> rigged .blend, .glb and skeleton .json",
+                              description="Rig each scan headless (Blender's bpy): Auto Rig in an empty factory "
+                                          "scene, then write DIR/<stem>.blend, DIR/<stem>.glb and DIR/<stem>.json. "
+                                          "Exit status 1 if any file failed.")
+    rig.add_argument("inputs", nargs="+", metavar="INPUT",
+                     help="scan file (.ply .obj .stl .glb .gltf .off .xyz) or a folder of them")
+    rig.add_argument("--out", required=True, metavar="DIR", help="output folder (created if missing)")
+    rig.add_argument("--jobs", type=int, metavar="N",
+                     help="files rigged at once in worker processes (default: the number of CPUs; 1: in this process)")
+    rig.set_defaults(handler=_cmd_rig)
     return parser
 
 

@@ -28,6 +28,7 @@ import argparse
 import math
 import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -97,6 +98,7 @@ def load_scan(bpy, path: str | None, n_points: int):
     for o in list(bpy.context.scene.objects):  # an imported rig or empties would get in the way
         if o.type != "MESH":
             bpy.data.objects.remove(o)
+    bpy.context.view_layer.update()  # else view_layer.objects still lists the removed ones as None
     for o in meshes:
         world = o.matrix_world.copy()
         o.parent = None
@@ -104,7 +106,7 @@ def load_scan(bpy, path: str | None, n_points: int):
         for mod in list(o.modifiers):
             o.modifiers.remove(mod)
         o.vertex_groups.clear()
-    _select(bpy, meshes)
+    select(bpy, meshes)
     if len(meshes) > 1:
         bpy.ops.object.join()
     obj = bpy.context.view_layer.objects.active
@@ -112,7 +114,8 @@ def load_scan(bpy, path: str | None, n_points: int):
     return obj
 
 
-def _select(bpy, objs) -> None:
+def select(bpy, objs) -> None:
+    """Select exactly `objs`, the first one active."""
     for o in bpy.context.view_layer.objects:
         o.select_set(False)
     for o in objs:
@@ -134,6 +137,45 @@ def spacing(points: np.ndarray, rng=np.random.default_rng(0)) -> float:
     d = np.linalg.norm(probe[:, None] - pool[None], axis=2)
     d[d == 0] = np.inf
     return float(np.median(d.min(axis=1))) * math.sqrt(len(pool) / len(points))
+
+
+# ------------------------------------------------------------------------ rig and write
+
+
+@contextmanager
+def addon_session(bpy):
+    """An empty factory scene with the add-on registered; unregistered on the way out
+    (bpy 4.5 hangs at interpreter exit while an add-on class is registered)."""
+    from .. import register, unregister
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    register()
+    try:
+        yield
+    finally:
+        unregister()
+
+
+def auto_rig(bpy, obj):
+    """Auto Rig on `obj` through bpy.ops, like the sidebar button; returns the armature."""
+    select(bpy, [obj])
+    result = bpy.ops.object.slice_rig_auto()
+    if result != {"FINISHED"}:
+        raise SliceRigError(f"Auto Rig did not finish: {result}")
+    return obj.slice_rig.armature
+
+
+def export_glb(bpy, obj, arm, path: Path) -> None:
+    """glTF binary of the skinned scan (and its animation, if any). A vertex-only mesh goes
+    out as a skinned POINTS primitive ("Loose Points"). Call it before adding a Geometry
+    Nodes modifier: the exporter drops the skin of such a mesh."""
+    select(bpy, [obj, arm])
+    bpy.ops.export_scene.gltf(filepath=str(path), export_format="GLB", use_selection=True,
+                              use_mesh_vertices=len(obj.data.polygons) == 0, export_animations=True)
+
+
+def save_blend(bpy, path: Path) -> None:
+    bpy.ops.wm.save_as_mainfile(filepath=str(path), copy=True)
 
 
 # ---------------------------------------------------------------------------------- pose
@@ -300,11 +342,7 @@ def run(args) -> Path:
     vertex_only = len(obj.data.polygons) == 0
     print(f"scan: {name}, {n} points{' (vertex-only)' if vertex_only else ''}", flush=True)
 
-    _select(bpy, [obj])
-    result = bpy.ops.object.slice_rig_auto()
-    if result != {"FINISHED"}:
-        raise SliceRigError(f"Auto Rig did not finish: {result}")
-    arm = obj.slice_rig.armature
+    arm = auto_rig(bpy, obj)
     posed = animate(bpy, obj, arm)
     print(f"rigged in {time.perf_counter() - start:.1f} s: {len(arm.data.bones)} bones; "
           f"legs {', '.join(posed['legs']) or 'none found'}; "
@@ -313,15 +351,13 @@ def run(args) -> Path:
           flush=True)
 
     # glTF first: the exporter drops the skin of a mesh that has a Geometry Nodes modifier
-    _select(bpy, [obj, arm])
     glb = out / f"{name}.glb"
-    bpy.ops.export_scene.gltf(filepath=str(glb), export_format="GLB", use_selection=True,
-                              use_mesh_vertices=vertex_only, export_animations=True)
+    export_glb(bpy, obj, arm, glb)
     points = world_points(obj)
     if vertex_only:
         show_points(bpy, obj, 0.8 * spacing(points))
     blend = out / f"{name}.blend"
-    bpy.ops.wm.save_as_mainfile(filepath=str(blend), copy=True)
+    save_blend(bpy, blend)
     written = [blend, glb]
 
     if not args.no_render:
@@ -348,18 +384,12 @@ def main(argv=None) -> int:
     args = parse(sys.argv[1:] if argv is None else argv)
     import bpy
 
-    from .. import register, unregister
-
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    register()
     try:
-        run(args)
+        with addon_session(bpy):
+            run(args)
     except (SliceRigError, RuntimeError) as ex:  # an operator's ERROR report arrives as RuntimeError
         print(f"slice_rig demo: {ex}", file=sys.stderr)
         return 1
-    finally:
-        # bpy 4.5 hangs at interpreter exit while an add-on class is registered
-        unregister()
     return 0
 
 
