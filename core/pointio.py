@@ -27,7 +27,6 @@ import numpy as np
 
 from .errors import SliceRigError
 
-FORMATS = ("PLY", "OFF", "OBJ", "XYZ")
 _EXTENSIONS = {".ply": "PLY", ".off": "OFF", ".obj": "OBJ", ".xyz": "XYZ", ".pts": "XYZ", ".txt": "XYZ", ".asc": "XYZ"}
 
 _PLY_TYPES = {
