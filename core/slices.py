@@ -103,9 +103,15 @@ def find_slices(levels: list[Level], params: SkeletonParams,
     sparse = levels[sparse_lv]
     progress(0.05, "estimating local radius")
     start_lv = np.full(len(sparse.points), coarse_lv)
-    start_r = np.full(len(sparse.points), 6.0 * levels[coarse_lv].spacing / params.ball)
-    found = _cut_with_retries(levels, params, sparse.points, sparse.normals, start_lv, start_r,
-                              lambda n: None, check)
+    found = []
+    # a ball of 6 spacings suits most scans; where no sparse seed closes in it nor in its
+    # coarser retry (a part just over the ball, unresolved one level up), start wider
+    for start in (6.0, 9.0, 13.5):
+        start_r = np.full(len(sparse.points), start * levels[coarse_lv].spacing / params.ball)
+        found = _cut_with_retries(levels, params, sparse.points, sparse.normals, start_lv, start_r,
+                                  lambda n: None, check)
+        if found:
+            break
     base = levels[0]
     if found:
         at = np.concatenate([sparse.points[i] for i, _, _ in found])
