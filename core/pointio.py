@@ -27,7 +27,7 @@ import numpy as np
 
 from .errors import SliceRigError
 
-_EXTENSIONS = {".ply": "PLY", ".off": "OFF", ".obj": "OBJ", ".xyz": "XYZ", ".pts": "XYZ", ".txt": "XYZ", ".asc": "XYZ"}
+SUFFIXES = {".ply": "PLY", ".off": "OFF", ".obj": "OBJ", ".xyz": "XYZ", ".pts": "XYZ", ".txt": "XYZ", ".asc": "XYZ"}
 
 _PLY_TYPES = {
     "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
@@ -64,7 +64,7 @@ def read_points(path) -> tuple[np.ndarray, np.ndarray | None]:
         raise _error(path, f"{ex.strerror or ex}.") from None
     if not data or data.isspace():
         raise _error(path, "the file is empty.")
-    kind = _EXTENSIONS.get(path.suffix.lower()) or _sniff(data)
+    kind = SUFFIXES.get(path.suffix.lower()) or _sniff(data)
     if kind is None:
         raise _error(path, f"unknown file type {path.suffix or '(no extension)'!r}; "
                            "use a PLY, OFF, OBJ or XYZ file (.ply, .off, .obj, .xyz).")

@@ -31,14 +31,11 @@ def _advanced(defaults: SkeletonParams) -> dict:
             name="Neighbours", description="Points used to estimate normals and borders around each point",
             default=d, min=6, soft_max=64),
         "ball": lambda d: FloatProperty(
-            name="Search Ball", description="Size of the neighbourhood each cutting plane looks at, "
-            "in sample spacings; larger holds thicker cross-sections but is slower", default=d, min=0.0, soft_max=20.0),
-        "seeds": lambda d: IntProperty(
-            name="Seed Points", description="How many points get a cutting plane (an even subsample of the scan)",
-            default=d, min=1, soft_max=20000),
+            name="Search Ball", description="Radius of the neighbourhood each cutting plane looks at, "
+            "in local radii; larger holds wider cross-sections but is slower", default=d, min=2.2, max=12.0),
         "seed_spacing": lambda d: FloatProperty(
-            name="Seed Spacing", description="Distance between the points that get a cutting plane, in local radii",
-            default=d, min=0.0, soft_max=3.0),
+            name="Seed Spacing", description="Each part is cut on the finest sampling whose spacing is at least "
+            "half this many local radii; smaller is finer and slower", default=d, min=0.1, max=3.0),
         "prune": lambda d: FloatProperty(
             name="Prune Twigs", description="Side branches shorter than this many junction radii are noise and removed",
             default=d, min=0.0, soft_max=10.0),

@@ -34,9 +34,11 @@ from pathlib import Path
 import numpy as np
 
 from ..core.errors import SliceRigError
+from ..core.pointio import SUFFIXES
 
 IMPORTERS = {".ply": "ply", ".obj": "obj", ".stl": "stl", ".glb": "gltf", ".gltf": "gltf"}
-POINT_FILES = {".off", ".xyz", ".pts", ".txt", ".asc"}
+# the rest of what core/pointio reads comes in as a vertex-only mesh
+POINT_FILES = set(SUFFIXES) - set(IMPORTERS)
 CYCLE = 24  # frames of one walk cycle (1 s at 24 fps)
 LEG_SWING = math.radians(25.0)
 TAIL_WAG = math.radians(40.0)
