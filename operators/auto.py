@@ -2,20 +2,17 @@
 import bpy
 
 from . import steps
+from .background import RunsInBackground
 
 
-class OBJECT_OT_slice_rig_auto(bpy.types.Operator):
+class OBJECT_OT_slice_rig_auto(RunsInBackground, bpy.types.Operator):
     """Rig the selected scans in one go: extract the skeleton, build the armature and bind the weights"""
 
     bl_idname = "object.slice_rig_auto"
     bl_label = "Auto Rig"
     bl_options = {"REGISTER", "UNDO"}
+    RIG = True
 
     @classmethod
     def poll(cls, context):
         return steps.poll(cls, context)
-
-    def execute(self, context):
-        settings = context.scene.slice_rig
-        return steps.run(self, context, lambda progress: steps.auto(
-            context, steps.candidates(context), settings, progress))

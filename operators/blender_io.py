@@ -260,20 +260,20 @@ def our_armature(obj):
     return None
 
 
-def check_bones(obj, bones: Bones) -> None:
+def check_bones(name: str, bones: Bones) -> None:
     """What Blender would reject or silently drop, found before anything is written."""
     if len(bones.names) == 0:
-        raise SliceRigError(f"'{obj.name}': the skeleton gave no bones (too short for the bone length?); "
+        raise SliceRigError(f"'{name}': the skeleton gave no bones (too short for the bone length?); "
                             "lower Bone Length or extract again")
     length = np.linalg.norm(np.asarray(bones.tail) - np.asarray(bones.head), axis=1)
     if np.any(~np.isfinite(length)) or np.any(length < 1e-6):
         bad = bones.names[int(np.argmin(np.where(np.isfinite(length), length, -1.0)))]
-        raise SliceRigError(f"'{obj.name}': bone '{bad}' has no length; extract again with other settings")
+        raise SliceRigError(f"'{name}': bone '{bad}' has no length; extract again with other settings")
     if len(set(bones.names)) != len(bones.names):
-        raise SliceRigError(f"'{obj.name}': the bones have duplicate names")
+        raise SliceRigError(f"'{name}': the bones have duplicate names")
     long_names = [n for n in bones.names if len(n.encode("utf-8")) > 63]
     if long_names:
-        raise SliceRigError(f"'{obj.name}': bone name '{long_names[0]}' is longer than Blender's 63 bytes")
+        raise SliceRigError(f"'{name}': bone name '{long_names[0]}' is longer than Blender's 63 bytes")
 
 
 def _in_edit_mode(context, arm):

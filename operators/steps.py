@@ -22,6 +22,10 @@ from . import blender_io as io
 
 Cancel = Callable[[], bool]
 
+# names of the scans a background worker (operators/background.py) is busy with: no
+# operator touches them until it is done or cancelled
+BUSY: set[str] = set()
+
 
 # ------------------------------------------------------------------- selection, polls
 
@@ -47,6 +51,10 @@ def poll(cls, context, need: Callable | None = None, need_message: str = "") -> 
     objs = candidates(context)
     if not objs:
         cls.poll_message_set("Select a mesh or point cloud (the scan) first")
+        return False
+    busy = sorted(BUSY.intersection(o.name for o in objs))
+    if busy:
+        cls.poll_message_set(f"Slice Rig is still working on {', '.join(busy)} (Esc cancels)")
         return False
     usable = [o for o in objs if io.why_not_source(o) is None]
     if not usable:
@@ -79,18 +87,12 @@ def _usable(objs, extra: Callable | None = None) -> tuple[list, list[str]]:
     return keep, skipped
 
 
-def _named(obj, ex: SliceRigError) -> SliceRigError:
-    if isinstance(ex, Cancelled) or str(ex).startswith(f"'{obj.name}'"):
-        return ex
-    return SliceRigError(f"'{obj.name}': {ex}")
-
-
 # ----------------------------------------------------------------------------- progress
 
 
 class Progress:
-    """window_manager.progress_* over a batch: `part(i, n)` maps one object's 0..1 onto
-    its share of the whole. Works headless too (it is then silent)."""
+    """window_manager.progress_* for one operator run, `overall(fraction)` of the whole
+    batch. Works headless too (it is then silent)."""
 
     def __init__(self, context):
         self.wm = context.window_manager
@@ -102,11 +104,8 @@ class Progress:
     def __exit__(self, *exc) -> None:
         self.wm.progress_end()
 
-    def part(self, index: int, count: int, lo: float = 0.0, hi: float = 1.0):
-        def update(fraction: float, message: str = "") -> None:
-            f = lo + (hi - lo) * min(max(float(fraction), 0.0), 1.0)
-            self.wm.progress_update(int(1000 * (index + f) / max(count, 1)))
-        return update
+    def overall(self, fraction: float) -> None:
+        self.wm.progress_update(int(1000 * min(max(float(fraction), 0.0), 1.0)))
 
 
 # ------------------------------------------------------------------------------ results
@@ -139,30 +138,27 @@ class Outcome:
         return f"{self.name}: " + ", ".join(parts) + f" in {self.seconds:.1f} s"
 
 
-def _extract(obj, params, update, cancel: Cancel | None):
-    points, normals = io.read_points(obj)
-    try:
-        skeleton = extract_skeleton(points, normals, params, progress=update, cancel=cancel)
-    except SliceRigError as ex:
-        raise _named(obj, ex) from None
-    return points, skeleton
+def _named(name: str, ex: SliceRigError) -> SliceRigError:
+    if isinstance(ex, Cancelled) or str(ex).startswith(f"'{name}'"):
+        return ex
+    return SliceRigError(f"'{name}': {ex}")
 
 
-def _bones(obj, nodes, edges, radius, bone_length: float) -> Bones:
+def _bones(name: str, nodes, edges, radius, bone_length: float) -> Bones:
     try:
         bones = skeleton_to_bones(nodes, edges, radius, bone_length=bone_length)
     except SliceRigError as ex:
-        raise _named(obj, ex) from None
-    io.check_bones(obj, bones)
+        raise _named(name, ex) from None
+    io.check_bones(name, bones)
     return bones
 
 
-def _weights(obj, points, stored, bones: Bones):
+def _weights(name: str, points, stored, bones: Bones):
     try:
         return bind_weights(points, stored.point_ptr, stored.point_idx, stored.slice_centre,
                             stored.slice_radius, bones)
     except SliceRigError as ex:
-        raise _named(obj, ex) from None
+        raise _named(name, ex) from None
 
 
 def _mark_source(obj, state: str) -> None:
@@ -173,24 +169,110 @@ def _mark_source(obj, state: str) -> None:
 # -------------------------------------------------------------------------------- steps
 
 
-def extract(context, objs, settings, progress: Progress, cancel: Cancel | None = None):
-    """Skeleton + preview for every object; returns (outcomes, warnings)."""
-    objs, warnings = _usable(objs)
-    params = settings.skeleton_params()
-    params.check()
-    computed = []
-    for i, obj in enumerate(objs):
-        out = Outcome(obj.name)
-        points, skeleton = _extract(obj, params, progress.part(i, len(objs)), cancel)
-        out.points, out.nodes, out.junctions = len(points), len(skeleton.nodes), skeleton.junctions
-        computed.append((obj, skeleton, out))
-    for obj, skeleton, out in computed:
-        io.store_skeleton(obj, skeleton)
-        io.write_preview(context, obj, io.load_skeleton(obj))
-        _mark_source(obj, "EXTRACTED" if io.our_armature(obj) is None else obj.slice_rig.state)
-        out.seconds = time.perf_counter() - out.started
-    return [c[2] for c in computed], warnings
+@dataclass(eq=False)
+class _Scan:
+    """One object's input, read on the main thread, and what the core made of it."""
 
+    obj: object
+    name: str
+    points: np.ndarray
+    normals: np.ndarray | None
+    matrix: np.ndarray
+    out: Outcome
+    skeleton: object = None
+    bones: Bones | None = None
+    weights: object = None
+
+
+class Job:
+    """Extract Skeleton (`rig=False`) or Auto Rig (`rig=True`) for the given objects, in three
+    phases so that a modal operator can run the long one in a worker thread:
+
+    - the constructor validates every object and reads its points (main thread);
+    - `compute()` runs the core on those copies and touches no Blender data (any thread;
+      `cancel()` is polled by the extractor, Cancelled is raised within a second);
+    - `write()` stores the results (main thread), after checking that every object is
+      still there and unchanged. Any problem raises before the first write."""
+
+    def __init__(self, context, objs, settings, rig: bool):
+        check = (lambda o: io.why_not_bindable(o) or io.why_not_editable(context, o)) if rig else None
+        objs, self.warnings = _usable(objs, check)
+        self.params = settings.skeleton_params()
+        self.params.check()
+        self.bone_length = float(settings.bone_length)
+        self.rig = rig
+        self.scans = []
+        for obj in objs:
+            points, normals = io.read_points(obj)
+            self.scans.append(_Scan(obj, obj.name, points, normals, io.world_matrix(obj), Outcome(obj.name)))
+        self.fraction = 0.0
+
+    @property
+    def names(self) -> str:
+        return ", ".join(s.name for s in self.scans)
+
+    def compute(self, update: Callable[[float], None] | None = None, cancel: Cancel | None = None) -> None:
+        count = len(self.scans)
+        share = 0.9 if self.rig else 1.0  # weights take the last tenth of Auto Rig
+        for i, scan in enumerate(self.scans):
+            def part(fraction: float, message: str = "", i=i) -> None:
+                self.fraction = (i + share * min(max(float(fraction), 0.0), 1.0)) / count
+                if update is not None:
+                    update(self.fraction)
+
+            try:
+                scan.skeleton = extract_skeleton(scan.points, scan.normals, self.params, progress=part, cancel=cancel)
+            except SliceRigError as ex:
+                raise _named(scan.name, ex) from None
+            sk = scan.skeleton
+            scan.out.points, scan.out.nodes, scan.out.junctions = len(scan.points), len(sk.nodes), sk.junctions
+            if self.rig:
+                scan.bones = _bones(scan.name, sk.nodes, sk.edges, sk.radius, self.bone_length)
+                scan.weights = _weights(scan.name, scan.points, sk, scan.bones)
+                scan.out.bones, scan.out.unweighted = len(scan.bones.names), int(scan.weights.fallback)
+            part(1.0 / share)
+
+    def _check_unchanged(self) -> None:
+        """The objects may have changed while a worker thread computed (the viewport stays
+        live): writing then would store slices that no longer match the points."""
+        for scan in self.scans:
+            try:
+                obj = scan.obj
+                obj.name  # noqa: B018 - raises ReferenceError once the object is deleted
+            except ReferenceError:
+                raise SliceRigError(f"'{scan.name}' was deleted while Slice Rig worked; nothing was changed") from None
+            if obj.mode != "OBJECT":
+                raise SliceRigError(f"'{obj.name}' is in {obj.mode.replace('_', ' ').title()} Mode now: "
+                                    "switch back to Object Mode and run again; nothing was changed")
+            if io.point_count(obj) != len(scan.points) or not np.allclose(io.world_matrix(obj), scan.matrix):
+                raise SliceRigError(f"'{obj.name}' was edited or moved while Slice Rig worked: "
+                                    "run again; nothing was changed")
+
+    def write(self, context) -> tuple[list, list[str]]:
+        self._check_unchanged()
+        if self.rig:
+            for scan in self.scans:
+                io.check_groups(scan.obj, io.deforming(scan.bones))
+        for scan in self.scans:
+            obj = scan.obj
+            io.store_skeleton(obj, scan.skeleton)
+            io.write_preview(context, obj, io.load_skeleton(obj))
+            if self.rig:
+                io.remove_weights(obj)
+                arm = io.build_armature(context, obj, scan.bones)
+                io.write_weights(obj, arm, scan.bones, scan.weights.bone, scan.weights.weight)
+                _mark_source(obj, "BOUND")
+            else:
+                _mark_source(obj, "EXTRACTED" if io.our_armature(obj) is None else obj.slice_rig.state)
+            scan.out.seconds = time.perf_counter() - scan.out.started
+        return [s.out for s in self.scans], self.warnings
+
+
+def run_job(context, objs, settings, progress: Progress, rig: bool) -> tuple[list, list[str]]:
+    """A Job start to finish on the main thread (the operators' execute)."""
+    job = Job(context, objs, settings, rig)
+    job.compute(progress.overall)
+    return job.write(context)
 
 def build(context, objs, settings, progress: Progress):
     """An armature from each object's stored skeleton; an old binding goes with the old bones."""
@@ -204,10 +286,10 @@ def build(context, objs, settings, progress: Progress):
     for i, obj in enumerate(objs):
         out = Outcome(obj.name, points=io.point_count(obj))
         stored = io.load_skeleton(obj)
-        bones = _bones(obj, stored.nodes, stored.edges, stored.radius, settings.bone_length)
+        bones = _bones(obj.name, stored.nodes, stored.edges, stored.radius, settings.bone_length)
         out.nodes, out.junctions, out.bones = len(stored.nodes), _junctions(stored.edges, len(stored.nodes)), len(bones.names)
         computed.append((obj, bones, out))
-        progress.part(i, len(objs))(1.0)
+        progress.overall((i + 1) / len(objs))
     for obj, bones, out in computed:
         io.remove_weights(obj)
         io.build_armature(context, obj, bones)
@@ -241,39 +323,11 @@ def bind(context, objs, progress: Progress, rebind: bool = False):
                                 "add a bone or enable Deform on one, then bind again")
         io.check_groups(obj, io.deforming(bones))
         points, _ = io.read_points(obj)
-        weights = _weights(obj, points, stored, bones)
+        weights = _weights(obj.name, points, stored, bones)
         out.points, out.bones, out.unweighted = len(points), len(bones.names), int(weights.fallback)
         computed.append((obj, arm, bones, weights, out))
-        progress.part(i, len(objs))(1.0)
+        progress.overall((i + 1) / len(objs))
     for obj, arm, bones, weights, out in computed:
-        io.write_weights(obj, arm, bones, weights.bone, weights.weight)
-        _mark_source(obj, "BOUND")
-        out.seconds = time.perf_counter() - out.started
-    return [c[4] for c in computed], warnings
-
-
-def auto(context, objs, settings, progress: Progress, cancel: Cancel | None = None):
-    """Extract, build and bind in one go; nothing is written unless all objects succeed."""
-    objs, warnings = _usable(objs, lambda o: io.why_not_bindable(o) or io.why_not_editable(context, o))
-    params = settings.skeleton_params()
-    params.check()
-    computed = []
-    for i, obj in enumerate(objs):
-        out = Outcome(obj.name)
-        points, skeleton = _extract(obj, params, progress.part(i, len(objs), 0.0, 0.9), cancel)
-        bones = _bones(obj, skeleton.nodes, skeleton.edges, skeleton.radius, settings.bone_length)
-        weights = _weights(obj, points, skeleton, bones)
-        progress.part(i, len(objs))(1.0)
-        out.points, out.nodes, out.junctions = len(points), len(skeleton.nodes), skeleton.junctions
-        out.bones, out.unweighted = len(bones.names), int(weights.fallback)
-        computed.append((obj, skeleton, bones, weights, out))
-    for obj, skeleton, bones, weights, out in computed:
-        io.check_groups(obj, io.deforming(bones))
-    for obj, skeleton, bones, weights, out in computed:
-        io.store_skeleton(obj, skeleton)
-        io.write_preview(context, obj, io.load_skeleton(obj))
-        io.remove_weights(obj)
-        arm = io.build_armature(context, obj, bones)
         io.write_weights(obj, arm, bones, weights.bone, weights.weight)
         _mark_source(obj, "BOUND")
         out.seconds = time.perf_counter() - out.started

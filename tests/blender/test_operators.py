@@ -4,13 +4,16 @@ scene afterwards, the error each bad input gives, and that a failure changes not
 
 from __future__ import annotations
 
+import time
 
 import bpy
 import numpy as np
 import pytest
 
 import slice_rig
+from slice_rig.core.errors import Cancelled, SliceRigError
 from slice_rig.core.samples import make_sample
+from slice_rig.operators import background, steps
 
 OPS = ("extract", "build", "bind", "rebind", "remove", "auto")
 STORED = ("matrix", "nodes", "edges", "radius", "slice_centre", "slice_radius", "point_ptr", "point_idx")
@@ -333,6 +336,79 @@ def test_settings_the_extractor_rejects_are_reported_and_change_nothing(addon):
     with pytest.raises(RuntimeError, match="at least 2000 points"):
         bpy.ops.object.slice_rig_auto()
     assert snapshot() == before
+
+
+# ------------------------------------------------------------- background work, cancel
+
+
+def _started_worker(obj, rig: bool):
+    """What the modal operator does on a click: read the scan, start the worker thread."""
+    job = steps.Job(bpy.context, [obj], bpy.context.scene.slice_rig, rig=rig)
+    worker = background.Worker(job)
+    worker.start()
+    return job, worker
+
+
+def test_cancel_stops_the_worker_and_leaves_the_scene_untouched(addon):
+    """Esc in the modal operator calls Worker.cancel(); the bpy module has no window to
+    send Esc, so the test drives the same Worker the modal handler drives."""
+    obj = sample_object("quadruped", 20000)
+    obj.vertex_groups.new(name="keep_me")
+    select_only(obj)
+    before = snapshot()
+    job, worker = _started_worker(obj, rig=True)
+    deadline = time.monotonic() + 60
+    while job.fraction < 0.05 and not worker.done and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert not worker.done, "the extraction ended before it could be cancelled"
+    worker.cancel()
+    worker.join(30)
+    assert worker.done and isinstance(worker.error, Cancelled), worker.error
+    assert job.fraction < 0.9, "cancel stopped the work, it did not run to the end"
+    assert snapshot() == before
+
+
+def test_a_finished_worker_writes_the_rig_and_refuses_an_object_moved_meanwhile(addon):
+    obj = sample_object("y_branch", 3000)
+    select_only(obj)
+    job, worker = _started_worker(obj, rig=True)
+    assert steps.BUSY == set(), "only the modal operator marks scans busy"
+    worker.join(120)
+    assert worker.error is None and worker.done
+
+    obj.location.x += 1.0  # the viewport stays live: the user moved the scan meanwhile
+    bpy.context.view_layer.update()
+    before = snapshot()
+    with pytest.raises(SliceRigError, match="'y_branch' was edited or moved while Slice Rig worked"):
+        job.write(bpy.context)
+    assert snapshot() == before
+
+    obj.location.x -= 1.0
+    bpy.context.view_layer.update()
+    outcomes, _ = job.write(bpy.context)
+    assert obj.slice_rig.state == "BOUND" and len(obj.slice_rig.armature.data.bones) == outcomes[0].bones
+
+
+def test_busy_scans_grey_out_every_step(addon):
+    obj = sample_object("tube", 2000)
+    select_only(obj)
+    steps.BUSY.add(obj.name)
+    try:
+        for op in OPS:
+            assert "Slice Rig is still working on tube (Esc cancels)" in poll_error(op)
+    finally:
+        steps.BUSY.clear()
+
+
+def test_invoked_headless_the_extractors_run_blocking(addon):
+    """No event loop runs in background mode, so a modal handler would never get a timer."""
+    obj = sample_object("tube", 2000)
+    select_only(obj)
+    assert bpy.app.background
+    assert bpy.ops.object.slice_rig_extract("INVOKE_DEFAULT") == {"FINISHED"}
+    assert obj.slice_rig.state == "EXTRACTED"
+    assert bpy.ops.object.slice_rig_auto("INVOKE_DEFAULT") == {"FINISHED"}
+    assert obj.slice_rig.state == "BOUND"
 
 
 # ------------------------------------------------------------------------------- undo
