@@ -4,9 +4,9 @@
     skeleton IN OUT.json [--thickness L] [--angle-step DEG]
         Curve-skeleton of a point file (PLY, OFF, OBJ, XYZ) as JSON
         {"nodes": [[x,y,z],...], "edges": [[i,j],...], "radius": [...]}.
-    rig INPUT... --out DIR [--jobs N]
+    rig INPUT... --out DIR [--jobs N] [--animate]
         Rig scan files and folders headless through bpy (pipeline/batch.py): writes
-        DIR/<stem>.blend, .glb and .json per file, one progress line per file.
+        DIR/<stem>.blend, .glb, .abc and .json per file, one progress line per file.
 
 Commands that need Blender import bpy inside their handler only, so that this module
 (and `import slice_rig`) never imports bpy. Exit status: 0 done, 1 some files of a batch
@@ -18,6 +18,8 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+
+from .pipeline.batch import add_arguments as batch_arguments
 
 
 def _cmd_skeleton(args: argparse.Namespace) -> int:
@@ -49,11 +51,7 @@ def _cmd_rig(args: argparse.Namespace) -> int:
     # --jobs 1, else only in the worker processes), never at the top of a module.
     from .pipeline import batch
 
-    return batch.run(args.inputs, args.out, jobs=args.jobs)
-
-
-# Future commands go next to `skeleton` and `rig` in _parser() and get a `_cmd_*` handler here:
-#   demo ...                  the built-in quadruped sample end to end.
+    return batch.run(args.inputs, args.out, jobs=args.jobs, animate=args.animate)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -75,13 +73,9 @@ def _parser() -> argparse.ArgumentParser:
 
     rig = commands.add_parser("rig", help="scan files or folders -> rigged .blend, .glb and skeleton .json",
                               description="Rig each scan headless (Blender's bpy): Auto Rig in an empty factory "
-                                          "scene, then write DIR/<stem>.blend, DIR/<stem>.glb and DIR/<stem>.json. "
+                                          "scene, then write DIR/<stem>.blend, .glb, .abc (Alembic point cache) and .json (skeleton). "
                                           "Exit status 1 if any file failed.")
-    rig.add_argument("inputs", nargs="+", metavar="INPUT",
-                     help="scan file (.ply .obj .stl .glb .gltf .off .xyz) or a folder of them")
-    rig.add_argument("--out", required=True, metavar="DIR", help="output folder (created if missing)")
-    rig.add_argument("--jobs", type=int, metavar="N",
-                     help="files rigged at once in worker processes (default: the number of CPUs; 1: in this process)")
+    batch_arguments(rig)
     rig.set_defaults(handler=_cmd_rig)
     return parser
 

@@ -1,29 +1,55 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Headless batch: rig many scans, one after the other or in parallel worker processes.
 
-    python -m slice_rig rig INPUT... --out DIR [--jobs N]
+    python -m slice_rig rig INPUT... --out DIR [--jobs N] [--animate]         (the bpy module)
+    blender -b --factory-startup --python <slice_rig>/pipeline/batch.py -- INPUT... --out DIR [...]
 
 INPUT are scan files or folders (a folder stands for every .ply .obj .stl .glb .gltf .off
 .xyz inside it, sorted by name). Each scan is rigged in an empty factory scene with the
-add-on registered (Auto Rig, as in the demo, without the animation) and written as
-DIR/<stem>.blend, DIR/<stem>.glb and DIR/<stem>.json (the skeleton: nodes, edges, radius).
-One line per file on stdout as it finishes (`[2/4] wolf.obj: 24 bones, 3257 points, 5.1 s`
-or `FAILED wolf.obj: reason`); whatever Blender prints meanwhile goes to stderr.
+add-on registered (Auto Rig through bpy.ops, as in the demo) and written as
+DIR/<stem>.blend, DIR/<stem>.glb, DIR/<stem>.abc (Alembic point cache of the posed points)
+and DIR/<stem>.json (the skeleton: nodes, edges, radius). With --animate each rig also
+gets the demo's 24-frame cycle (legs swing, tail wags), which the .glb, the .abc and the
+.blend carry. One line per file on stdout as it finishes (`[2/4] wolf.obj: 24 bones, 3257
+points, 5.1 s` or `FAILED wolf.obj: reason`); whatever Blender prints goes to stderr.
 
---jobs N (default: the number of CPUs) rigs N files at once in worker processes started
-with 'spawn', each importing bpy afresh; --jobs 1 (or a single file) rigs in this
-process. Exit status 0 when every file was rigged, 1 when any failed.
+--jobs N (default: the number of CPUs) rigs N files at once in worker processes: each is
+a new interpreter running this file (`python batch.py --worker`, or the Blender binary
+with `--python batch.py -- --worker` when the batch itself runs in Blender), takes one
+file at a time on stdin and answers with one result line. With the bpy module, --jobs 1
+(or a single file) rigs in this process; inside a Blender binary every file goes to a
+worker started with --factory-startup, so the user's add-ons and settings stay out of it.
+Exit status 0 when every file was rigged, 1 when any failed.
 """
 
 from __future__ import annotations
 
+if __name__ == "__main__" and not __package__:
+    # run as a script (blender --python, or a worker): import this folder's parent as the
+    # package `slice_rig`, whatever the folder is called, and hand over to it
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    _root = Path(__file__).resolve().parents[1]
+    _spec = importlib.util.spec_from_file_location("slice_rig", _root / "__init__.py",
+                                                   submodule_search_locations=[str(_root)])
+    _pkg = importlib.util.module_from_spec(_spec)
+    sys.modules["slice_rig"] = _pkg
+    _spec.loader.exec_module(_pkg)
+    from slice_rig.pipeline.batch import script_main
+
+    sys.exit(script_main(sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else sys.argv[1:]))
+
+import json
 import os
+import queue
+import subprocess
 import sys
+import threading
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from contextlib import contextmanager
-from dataclasses import dataclass
-from multiprocessing import get_context
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from ..core.errors import SliceRigError
@@ -33,7 +59,7 @@ SCAN_SUFFIXES = (".ply", ".obj", ".stl", ".glb", ".gltf", ".off", ".xyz")
 
 @dataclass
 class Result:
-    """What rigging one file came to (picklable: it comes back from a worker)."""
+    """What rigging one file came to (a worker sends it back as JSON)."""
 
     path: str
     bones: int = 0
@@ -91,13 +117,13 @@ def _stdout_to_stderr():
         os.close(saved)
 
 
-def rig_file(path: str, out: str) -> Result:
-    """Rig one scan in an empty factory scene and write <stem>.blend/.glb/.json to `out`.
-    Never raises for a bad scan: the reason is in Result.error."""
+def rig_file(path: str, out: str, animate: bool = False) -> Result:
+    """Rig one scan in an empty factory scene and write <stem>.blend/.glb/.abc/.json to
+    `out`. Never raises for a bad scan: the reason is in Result.error."""
     import bpy
 
     from ..core.pointio import write_skeleton_json
-    from .demo import addon_session, auto_rig, export_glb, load_scan, save_blend
+    from .demo import addon_session, animate as walk_cycle, auto_rig, export_abc, export_glb, load_scan, save_blend
 
     start = time.perf_counter()
     result = Result(path)
@@ -109,14 +135,106 @@ def rig_file(path: str, out: str) -> Result:
 
             obj = load_scan(bpy, path, 0)
             arm = auto_rig(bpy, obj)
+            if animate:
+                walk_cycle(bpy, obj, arm)
             result.bones, result.points = len(arm.data.bones), len(obj.data.vertices)
             write_skeleton_json(out_dir / f"{stem}.json", blender_io.load_skeleton(obj))
             export_glb(bpy, obj, arm, out_dir / f"{stem}.glb")  # before the .blend, as in the demo
+            export_abc(bpy, obj, out_dir / f"{stem}.abc")
             save_blend(bpy, out_dir / f"{stem}.blend")
     except Exception as ex:  # noqa: BLE001 - one bad file must not stop the batch
         result.error = _reason(ex)
     result.seconds = time.perf_counter() - start
     return result
+
+
+# ------------------------------------------------------------------------- worker processes
+
+RESULT = "slice_rig-result "  # prefix of a worker's answer line (Blender prints on stdout too)
+
+
+def _in_blender_binary() -> bool:
+    bpy = sys.modules.get("bpy")
+    return bpy is not None and not getattr(bpy.app, "module", True)
+
+
+def _worker_command() -> list[str]:
+    script = str(Path(__file__).resolve())
+    if _in_blender_binary():
+        import bpy
+
+        return [bpy.app.binary_path, "-b", "--factory-startup", "--python-exit-code", "1",
+                "--python", script, "--", "--worker"]
+    return [sys.executable, script, "--worker"]
+
+
+def _serve() -> int:
+    """A worker: one JSON task per stdin line ({"path", "out", "animate"}), one RESULT line back."""
+    for line in sys.stdin:
+        task = json.loads(line)
+        result = rig_file(task["path"], task["out"], task["animate"])
+        sys.stdout.write(RESULT + json.dumps(asdict(result)) + "\n")
+        sys.stdout.flush()
+    return 0
+
+
+class _Worker:
+    """One worker process, started on first use; `rig()` returns None if it died."""
+
+    def __init__(self):
+        self.proc: subprocess.Popen | None = None
+        self.died: int | None = None  # exit status of the last process that ended
+
+    def rig(self, path: Path, out_dir: Path, animate: bool) -> Result | None:
+        if self.proc is None:
+            self.proc = subprocess.Popen(_worker_command(), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                         text=True, bufsize=1)
+        try:
+            self.proc.stdin.write(json.dumps({"path": str(path), "out": str(out_dir), "animate": animate}) + "\n")
+            self.proc.stdin.flush()
+            for line in self.proc.stdout:
+                if line.startswith(RESULT):
+                    return Result(**json.loads(line[len(RESULT):]))
+        except (BrokenPipeError, OSError):
+            pass
+        self.close()
+        return None
+
+    def close(self) -> None:
+        if self.proc is not None:
+            try:
+                self.proc.stdin.close()
+            except OSError:
+                pass
+            self.died = self.proc.wait()
+            self.proc = None
+
+
+def _run_in_workers(todo: list[Path], out_dir: Path, workers: int, animate: bool, report) -> None:
+    tasks: queue.Queue[Path] = queue.Queue()
+    for p in todo:
+        tasks.put(p)
+    lock = threading.Lock()
+
+    def drive() -> None:
+        worker = _Worker()
+        while True:
+            try:
+                p = tasks.get_nowait()
+            except queue.Empty:
+                break
+            result = worker.rig(p, out_dir, animate)
+            if result is None:  # crashed or killed (out of memory): this file fails, a new worker takes the next
+                result = Result(str(p), error=f"worker process failed (exit status {worker.died})")
+            with lock:
+                report(result)
+        worker.close()
+
+    threads = [threading.Thread(target=drive, daemon=True) for _ in range(workers)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
 
 
 def _duplicate_stems(files: list[Path]) -> dict[Path, str]:
@@ -131,7 +249,7 @@ def _duplicate_stems(files: list[Path]) -> dict[Path, str]:
     return clash
 
 
-def run(inputs, out, jobs: int | None = None, echo=print) -> int:
+def run(inputs, out, jobs: int | None = None, animate: bool = False, echo=print) -> int:
     """Rig every scan of `inputs` into the folder `out`; 0 if all were rigged, else 1."""
     jobs = (os.cpu_count() or 1) if jobs is None else jobs
     if jobs < 1:
@@ -157,19 +275,37 @@ def run(inputs, out, jobs: int | None = None, echo=print) -> int:
         report(Result(str(p), error=why))
 
     workers = min(jobs, len(todo))
-    if workers <= 1:
+    if workers <= 1 and not _in_blender_binary():
         for p in todo:
-            report(rig_file(str(p), str(out_dir)))
-    else:
-        # 'spawn': each worker is a new interpreter that imports bpy itself (bpy is not
-        # fork-safe). rig_file unregisters the add-on before it returns, so a worker
-        # holds no registered class when it exits (bpy 4.5 would hang there).
-        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-            futures = {pool.submit(rig_file, str(p), str(out_dir)): p for p in todo}
-            for future in as_completed(futures):
-                try:
-                    result = future.result()
-                except Exception as ex:  # noqa: BLE001 - a worker died (crash, out of memory)
-                    result = Result(str(futures[future]), error=f"worker process failed: {_reason(ex)}")
-                report(result)
+            report(rig_file(str(p), str(out_dir), animate))
+    elif todo:
+        _run_in_workers(todo, out_dir, max(workers, 1), animate, report)
     return 1 if failed else 0
+
+
+def add_arguments(parser) -> None:
+    """The batch's command line, shared by `python -m slice_rig rig` and the script."""
+    parser.add_argument("inputs", nargs="+", metavar="INPUT",
+                        help="scan file (.ply .obj .stl .glb .gltf .off .xyz) or a folder of them")
+    parser.add_argument("--out", required=True, metavar="DIR", help="output folder (created if missing)")
+    parser.add_argument("--jobs", type=int, metavar="N",
+                        help="files rigged at once in worker processes (default: the number of CPUs)")
+    parser.add_argument("--animate", action="store_true",
+                        help="give every rig the demo's 24-frame cycle (legs swing, tail wags)")
+
+
+def script_main(argv: list[str]) -> int:
+    """`blender -b --python batch.py -- ...` and the worker processes."""
+    if argv == ["--worker"]:
+        return _serve()
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="blender -b --factory-startup --python batch.py --",
+                                     description="Rig scans headless with Slice Rig.")
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        return run(args.inputs, args.out, jobs=args.jobs, animate=args.animate)
+    except SliceRigError as ex:
+        print(f"error: {ex}", file=sys.stderr)
+        return 2

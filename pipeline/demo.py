@@ -14,6 +14,8 @@ through bpy.ops like a click in the sidebar, then legs swing and the tail wags o
                 mesh has no triangles, so it is exported with the exporter's "Loose
                 Points" option (use_mesh_vertices): a POINTS primitive with joints and
                 weights, which Blender's importer reads back as a vertex-only mesh;
+- <name>.abc    Alembic point cache: the deformed points at every frame of the cycle,
+                the rig baked in, for tools that take no skinned glTF points;
 - rest.png, posed.png  Workbench renders with an auto-framed camera. Loose vertices do
                 not render, so a vertex-only scan gets a display-only Geometry Nodes
                 modifier after the Armature modifier ("Mesh to Points", small spheres);
@@ -174,6 +176,21 @@ def export_glb(bpy, obj, arm, path: Path) -> None:
     select(bpy, [obj, arm])
     bpy.ops.export_scene.gltf(filepath=str(path), export_format="GLB", use_selection=True,
                               use_mesh_vertices=len(obj.data.polygons) == 0, export_animations=True)
+
+
+def export_abc(bpy, obj, path: Path) -> None:
+    """Alembic point cache of the scan as posed: its deformed points at every frame of the
+    scene's range when the armature is animated, else the current frame only. The rig is
+    baked in, so any tool that reads Alembic (Houdini, Maya, Nuke, Unreal, Blender's
+    Mesh Sequence Cache) plays the motion back; a vertex-only cloud stays points. Call it
+    before adding a Geometry Nodes display modifier (it would be baked in too)."""
+    select(bpy, [obj])
+    scene = bpy.context.scene
+    arm = obj.slice_rig.armature
+    animated = arm is not None and arm.animation_data is not None and arm.animation_data.action is not None
+    start, end = (scene.frame_start, scene.frame_end) if animated else (scene.frame_current,) * 2
+    bpy.ops.wm.alembic_export(filepath=str(path), selected=True, start=start, end=end, uvs=False,
+                              export_hair=False, export_particles=False, as_background_job=False)
 
 
 def save_blend(bpy, path: Path) -> None:
@@ -352,15 +369,17 @@ def run(args) -> Path:
              "no tail branch in the skeleton" + (f", head {posed['head'][0]} turns instead" if posed["head"] else "")),
           flush=True)
 
-    # glTF first: the exporter drops the skin of a mesh that has a Geometry Nodes modifier
-    glb = out / f"{name}.glb"
+    # glTF and Alembic first: the exporter drops the skin of a mesh that has a Geometry
+    # Nodes modifier, and Alembic would bake the display spheres in
+    glb, abc = out / f"{name}.glb", out / f"{name}.abc"
     export_glb(bpy, obj, arm, glb)
+    export_abc(bpy, obj, abc)
     points = world_points(obj)
     if vertex_only:
         show_points(bpy, obj, 0.8 * spacing(points))
     blend = out / f"{name}.blend"
     save_blend(bpy, blend)
-    written = [blend, glb]
+    written = [blend, glb, abc]
 
     if not args.no_render:
         width, height = (int(v) for v in args.resolution.lower().split("x"))

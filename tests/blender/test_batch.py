@@ -10,12 +10,19 @@ import os
 import subprocess
 import sys
 
+from pathlib import Path
+
+import bpy
+import numpy as np
 import pytest
 
+import slice_rig
 from slice_rig.core.pointio import write_ply
 from slice_rig.core.samples import make_sample
 
 GOOD = ("tube", "y_branch", "bent_tube")
+OUTPUTS = ("abc", "blend", "glb", "json")
+SCRIPT = Path(slice_rig.__file__).resolve().parent / "pipeline" / "batch.py"
 
 
 @pytest.fixture(scope="module")
@@ -49,7 +56,7 @@ def test_batch_folder_with_a_corrupt_file(scans, tmp_path, jobs):
         assert any(ln.startswith("[") and f"] {shape}.ply: " in ln and " bones, 4000 points, " in ln
                    for ln in lines), run.stdout
     written = sorted(p.name for p in out.iterdir())
-    assert written == sorted(f"{s}.{ext}" for s in GOOD for ext in ("blend", "glb", "json")), written
+    assert written == sorted(f"{s}.{ext}" for s in GOOD for ext in OUTPUTS), written
     for shape in GOOD:
         skeleton = json.loads((out / f"{shape}.json").read_text())
         assert set(skeleton) == {"nodes", "edges", "radius"}
@@ -63,4 +70,42 @@ def test_batch_all_good_exits_zero(scans, tmp_path):
     run = _rig(scans / "tube.ply", "--out", out, "--jobs", 2)  # one file: in-process
     assert run.returncode == 0, run.stdout + run.stderr
     assert run.stdout.startswith("[1/1] tube.ply: "), run.stdout
-    assert sorted(p.name for p in out.iterdir()) == ["tube.blend", "tube.glb", "tube.json"]
+    assert sorted(p.name for p in out.iterdir()) == [f"tube.{ext}" for ext in OUTPUTS]
+
+
+def _alembic_frames(path: Path, frames) -> list[np.ndarray]:
+    """World positions of the one mesh in an Alembic file at `frames`, read back by Blender."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.wm.alembic_import(filepath=str(path))
+    (obj,) = [o for o in bpy.context.scene.objects if o.type == "MESH"]
+    out = []
+    for frame in frames:
+        bpy.context.scene.frame_set(frame)
+        mesh = obj.evaluated_get(bpy.context.evaluated_depsgraph_get()).to_mesh()
+        co = np.empty(len(mesh.vertices) * 3, dtype=np.float32)
+        mesh.vertices.foreach_get("co", co)
+        out.append(co.reshape(-1, 3))
+    return out
+
+
+def test_the_blender_script_route_with_workers_and_an_animated_point_cache(scans, tmp_path):
+    """`blender -b --python pipeline/batch.py -- ...` runs this file as a script; here the
+    bpy module's interpreter does, which takes the same bootstrap and worker processes."""
+    out = tmp_path / "out"
+    run = subprocess.run([sys.executable, str(SCRIPT), "--", str(scans / "tube.ply"), str(scans / "y_branch.ply"),
+                          "--out", str(out), "--jobs", "2", "--animate"],
+                         capture_output=True, text=True, timeout=180, env=dict(os.environ))
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert sorted(ln.split("] ")[1].split(":")[0] for ln in run.stdout.splitlines()) == ["tube.ply", "y_branch.ply"]
+    rest, swung = _alembic_frames(out / "y_branch.abc", (1, 7))
+    assert len(rest) == 4000, "every scan point is in the point cache"
+    moved = np.linalg.norm(swung - rest, axis=1)
+    assert moved.max() > 0.05 and np.median(moved) < moved.max(), "the cycle moves the limbs, not everything"
+
+
+def test_without_animation_the_point_cache_is_the_rest_pose(scans, tmp_path):
+    out = tmp_path / "out"
+    assert _rig(scans / "tube.ply", "--out", out, "--jobs", 1).returncode == 0
+    (rest,) = _alembic_frames(out / "tube.abc", (1,))
+    sample = make_sample("tube", "clean", 4000).points
+    assert np.abs(np.sort(rest, axis=0) - np.sort(sample, axis=0)).max() < 1e-4

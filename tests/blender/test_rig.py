@@ -273,7 +273,7 @@ def test_the_demo_writes_a_posed_animated_quadruped(tmp_path):
     out = tmp_path / "out"
     assert demo.main(["--out", str(out), "--points", "6000", "--resolution", "160x120"]) == 0
     names = sorted(p.name for p in out.iterdir())
-    assert names == ["posed.png", "quadruped.blend", "quadruped.glb", "rest.png"]
+    assert names == ["posed.png", "quadruped.abc", "quadruped.blend", "quadruped.glb", "rest.png"]
 
     data = (out / "quadruped.glb").read_bytes()
     gltf = json.loads(data[20:20 + struct.unpack("<I", data[12:16])[0]])
