@@ -72,7 +72,7 @@ def _parser() -> argparse.ArgumentParser:
     sk.set_defaults(handler=_cmd_skeleton)
 
     rig = commands.add_parser("rig", help="scan files or folders -> rigged .blend, .glb and skeleton .json",
-                              description="Rig each scan headless (Blender's bpy): Auto Rig in an empty factory "
+                              description="Rig each scan headless (Blender's bpy): Rig Selected in an empty factory "
                                           "scene, then write DIR/<stem>.blend, .glb, .abc (Alembic point cache) and .json (skeleton). "
                                           "Exit status 1 if any file failed.")
     batch_arguments(rig)

@@ -1,5 +1,5 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""Extract Skeleton and Auto Rig from the UI: the extractor runs in a worker thread while a
+"""Extract Skeleton and Rig Selected from the UI: the extractor runs in a worker thread while a
 modal handler keeps the viewport live, shows progress in the status bar and stops on Esc.
 
 Invoked from a button (a window exists), the operator reads the scans, starts the worker
@@ -48,7 +48,7 @@ class Worker:
 
 
 class RunsInBackground:
-    """Mixin for the two operators that extract: subclasses set RIG (Auto Rig: True)."""
+    """Mixin for the two operators that extract: subclasses set RIG (Rig Selected: True)."""
 
     RIG = False
     TICK = 0.1  # seconds between progress updates

@@ -185,7 +185,7 @@ class _Scan:
 
 
 class Job:
-    """Extract Skeleton (`rig=False`) or Auto Rig (`rig=True`) for the given objects, in three
+    """Extract Skeleton (`rig=False`) or Rig Selected (`rig=True`) for the given objects, in three
     phases so that a modal operator can run the long one in a worker thread:
 
     - the constructor validates every object and reads its points (main thread);
@@ -213,7 +213,7 @@ class Job:
 
     def compute(self, update: Callable[[float], None] | None = None, cancel: Cancel | None = None) -> None:
         count = len(self.scans)
-        share = 0.9 if self.rig else 1.0  # weights take the last tenth of Auto Rig
+        share = 0.9 if self.rig else 1.0  # weights take the last tenth of Rig Selected
         for i, scan in enumerate(self.scans):
             def part(fraction: float, message: str = "", i=i) -> None:
                 self.fraction = (i + share * min(max(float(fraction), 0.0), 1.0)) / count

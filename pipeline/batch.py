@@ -6,7 +6,7 @@
 
 INPUT are scan files or folders (a folder stands for every .ply .obj .stl .glb .gltf .off
 .xyz inside it, sorted by name). Each scan is rigged in an empty factory scene with the
-add-on registered (Auto Rig through bpy.ops, as in the demo) and written as
+add-on registered (Rig Selected through bpy.ops, as in the demo) and written as
 DIR/<stem>.blend, DIR/<stem>.glb, DIR/<stem>.abc (Alembic point cache of the posed points)
 and DIR/<stem>.json (the skeleton: nodes, edges, radius). With --animate each rig also
 gets the demo's 24-frame cycle (legs swing, tail wags), which the .glb, the .abc and the

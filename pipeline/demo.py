@@ -5,7 +5,7 @@
 
 Without SCAN the built-in quadruped sample (20 000 points) is used. SCAN may be .ply,
 .obj, .stl, .glb/.gltf (Blender's importers) or .off, .xyz, .pts, .txt, .asc (Slice Rig's
-reader, as a vertex-only mesh). The add-on is registered in this process, Auto Rig runs
+reader, as a vertex-only mesh). The add-on is registered in this process, Rig Selected runs
 through bpy.ops like a click in the sidebar, then legs swing and the tail wags over a
 24-frame cycle. Written to DIR (default ./out):
 
@@ -161,11 +161,11 @@ def addon_session(bpy):
 
 
 def auto_rig(bpy, obj):
-    """Auto Rig on `obj` through bpy.ops, like the sidebar button; returns the armature."""
+    """Rig Selected on `obj` through bpy.ops, like the sidebar button; returns the armature."""
     select(bpy, [obj])
     result = bpy.ops.object.slice_rig_auto()
     if result != {"FINISHED"}:
-        raise SliceRigError(f"Auto Rig did not finish: {result}")
+        raise SliceRigError(f"Rig Selected did not finish: {result}")
     return obj.slice_rig.armature
 
 
