@@ -26,6 +26,7 @@ from mathutils import Vector
 
 from ..core.bones import Bones
 from ..core.errors import SliceRigError
+from ..panels.preferences import armature_look
 
 MODIFIER_NAME = "Slice Rig"
 WEIGHT_STEPS = 1024  # weights are written quantised to 1/1024: one add() call per value
@@ -320,7 +321,7 @@ def build_armature(context, obj, bones: Bones):
     if arm is None:
         name = f"{obj.name}_rig"
         arm = bpy.data.objects.new(name, bpy.data.armatures.new(name))
-        arm.show_in_front = True
+        arm.data.display_type, arm.show_in_front = armature_look(context)
         arm.slice_rig.role = "ARMATURE"
         arm.slice_rig.source = obj
         _link_visible(context, arm, obj)

@@ -1,8 +1,9 @@
-"""Sidebar panel and property groups (no add-on preferences: nothing needs them yet)."""
+"""Sidebar panel, property groups and the add-on preferences (how new armatures look)."""
 
 import bpy
 
 from .main import VIEW3D_PT_slice_rig_advanced, VIEW3D_PT_slice_rig_main
+from .preferences import SLICE_RIG_AP_preferences
 from .properties import SLICE_RIG_PG_group, SLICE_RIG_PG_object, SLICE_RIG_PG_settings
 
 # Property groups first: a group must be registered before a pointer or collection uses it.
@@ -12,6 +13,7 @@ classes = (
     SLICE_RIG_PG_object,
     VIEW3D_PT_slice_rig_main,
     VIEW3D_PT_slice_rig_advanced,
+    SLICE_RIG_AP_preferences,
 )
 
 _register_classes, _unregister_classes = bpy.utils.register_classes_factory(classes)

@@ -456,11 +456,20 @@ def test_auto_rig_runs_from_the_installed_extension_zip(installed_blender):
         result["bones"] = len(obj.slice_rig.armature.data.bones)
         result["groups"] = len(obj.vertex_groups)  # the deforming bones: all but the root
         result["operator_module"] = bpy.types.OBJECT_OT_slice_rig_auto.__module__
+        result["display"] = obj.slice_rig.armature.data.display_type
+        prefs = bpy.context.preferences.addons[MODULE].preferences
+        prefs.bone_display, prefs.in_front = "WIRE", False
+        bpy.ops.object.slice_rig_remove()
+        bpy.ops.object.slice_rig_auto()
+        arm = obj.slice_rig.armature
+        result["display_pref"] = [arm.data.display_type, arm.show_in_front]
         bpy.ops.preferences.addon_disable(module=MODULE)
         """
     )
     res = out["result"]
     assert res["auto"] == ["FINISHED"]
+    assert res["display"] == "STICK", "the preference's default bone display"
+    assert res["display_pref"] == ["WIRE", False], "a new armature follows the user's preference"
     assert res["bones"] >= 2 and res["groups"] >= res["bones"] - 1
     assert res["operator_module"].startswith("bl_ext.user_default.slice_rig.")
 
