@@ -4,8 +4,9 @@ The paper joins skeleton points with a minimum spanning tree and leaves the rest
 Here: slice centres are clustered into nodes; two nodes may be joined only if their
 slices share scan points (so two legs that touch in space but not on the surface are
 never joined); the MST of that graph is pruned of noise twigs, junction scatter is
-collapsed into one joint, chains are smoothed, and tips are trimmed and extended to the
-end of the shape, where slices stop being cross-sections.
+collapsed into one joint, stray specks of a few nodes are dropped, chains are smoothed,
+and tips are trimmed and extended to the end of the shape, where slices stop being
+cross-sections.
 """
 
 from __future__ import annotations
@@ -157,6 +158,94 @@ def prune_twigs(pos: np.ndarray, rad: np.ndarray, adj: list[set[int]], factor: f
             removed.update(path[:-1])
 
 
+def drop_specks(pos: np.ndarray, rad: np.ndarray, adj: list[set[int]], factor: float = 0.5) -> None:
+    """Parts shorter than `factor` of their own largest radius (a few stray slices at a tip
+    that no bridge reached) are not limbs: their edges go, unless nothing else is left.
+    The points they covered are weighted to the nearest bone instead."""
+    seen = np.zeros(len(adj), bool)
+    parts = []
+    for s in range(len(adj)):
+        if seen[s] or not adj[s]:
+            continue
+        part, todo = [], [s]
+        seen[s] = True
+        while todo:
+            a = todo.pop()
+            part.append(a)
+            for b in adj[a]:
+                if not seen[b]:
+                    seen[b] = True
+                    todo.append(b)
+        length = sum(float(np.linalg.norm(pos[a] - pos[b])) for a in part for b in adj[a] if a < b)
+        parts.append((length, part))
+    if len(parts) < 2:
+        return
+    longest = max(length for length, _ in parts)
+    for length, part in parts:
+        if length < longest and length < factor * float(rad[part].max()):
+            for a in part:
+                adj[a].clear()
+
+
+def place_junctions(pos: np.ndarray, rad: np.ndarray, adj: list[set[int]]) -> tuple[dict, dict]:
+    """Move every junction to where its branches' axes meet. Returns {junction: R}, the
+    reach (the widest branch's radius) within which its chains are re-routed, and
+    {(junction, first node of a branch): (point, direction)}, each branch's axis.
+
+    Near a junction no slice is a clean cross-section, so the scattered centres there
+    sag towards the thinner branches (the hip of an animal ends up at the top of the legs
+    instead of on the spine). Each branch's axis is fitted to its nodes from R to R plus
+    four of its own radii (at least 2R) out, where slices are reliable; the junction goes to the least-squares
+    intersection of those lines, weighted by radius squared (a thick branch is the surer
+    and constrains across its axis: legs hanging from a torso fix the hip along the
+    spine, the spine fixes its height; a thin tail barely pulls)."""
+    reach: dict[int, float] = {}
+    axes: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+    for j in range(len(adj)):
+        if len(adj[j]) < 3:
+            continue
+        paths = [_walk(adj, j, nb) for nb in adj[j]]
+        big = max(float(np.median(rad[path[1:4]])) for path in paths)
+        big = max(big, float(rad[j]))
+        a, b = np.zeros((3, 3)), np.zeros(3)
+        lines = {}
+        for path in paths:
+            q = pos[path]
+            arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(q, axis=0), axis=1))])
+            sel = (arc >= big) & (arc <= big + max(4.0 * float(np.median(rad[path])), big))
+            if sel.sum() < 2:
+                continue
+            c = q[sel].mean(axis=0)
+            d = np.linalg.svd(q[sel] - c, full_matrices=False)[2][0]
+            m = (np.eye(3) - np.outer(d, d)) * float(np.median(rad[path])) ** 2  # thick axes are sure
+            a += m
+            b += m @ c
+            lines[(j, path[1])] = (c, d)
+        if len(lines) < 2 or np.linalg.cond(a) > 1e6:
+            continue
+        x = np.linalg.solve(a, b)
+        if np.linalg.norm(x - pos[j]) <= big:  # farther: the branches disagree (a spurious junction)
+            pos[j] = x
+            reach[j] = big
+            axes.update(lines)
+    return reach, axes
+
+
+def _join_axis(junction: np.ndarray, first: np.ndarray, axis: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray:
+    """Points strictly between a junction and a branch's first reliable node: a quadratic
+    Bezier whose control point is the junction's foot on the branch axis, so the chain
+    leaves the junction towards its own axis and meets it tangentially (a leg that hangs
+    beside a torso curves out of the hip instead of cutting the corner)."""
+    control = 0.5 * (junction + first)
+    if axis is not None:
+        c, d = axis
+        foot = c + ((junction - c) @ d) * d
+        if np.linalg.norm(foot - junction) < np.linalg.norm(first - junction):
+            control = foot
+    t = np.linspace(0.0, 1.0, 10)[1:-1, None]
+    return (1 - t) ** 2 * junction + 2 * t * (1 - t) * control + t * t * first
+
+
 def collapse_junctions(pos: np.ndarray, rad: np.ndarray, adj: list[set[int]], factor: float) -> None:
     """Junctions joined by a chain shorter than `factor` local radii are one joint: the
     chain is contracted into its first junction, placed at the chain's middle."""
@@ -260,6 +349,8 @@ def build_tree(slice_centre: np.ndarray, slice_radius: np.ndarray, slice_level: 
     prune_twigs(pos, rad, adj, prune)
     collapse_junctions(pos, rad, adj, merge)
     prune_twigs(pos, rad, adj, prune)
+    drop_specks(pos, rad, adj)
+    reroute, axes = place_junctions(pos, rad, adj)
 
     # rebuild as resampled, smoothed chains; key nodes (ends, junctions) are shared
     key_id: dict[int, int] = {}
@@ -276,8 +367,23 @@ def build_tree(slice_centre: np.ndarray, slice_radius: np.ndarray, slice_level: 
 
     cgrid = Grid(points, max(float(spacing[0]) * 2.0, 1e-12))
     for path in chains(adj):
-        p = pos[path].copy()
-        r = rad[path].copy()
+        # nodes within a re-placed junction's reach are scatter: the chain runs from the
+        # junction to its first node beyond, joining that branch's axis smoothly
+        p, r = pos[path].copy(), rad[path].copy()
+        for end in (0, -1):
+            j = path[end]
+            if j not in reroute or len(p) < 3:
+                continue
+            if end == -1:
+                p, r = p[::-1], r[::-1]
+            far = np.flatnonzero(np.linalg.norm(p[1:-1] - p[0], axis=1) >= reroute[j])
+            first = 1 + (int(far[0]) if len(far) else len(p) - 2)
+            bend = _join_axis(p[0], p[first], axes.get((j, path[1] if end == 0 else path[-2])))
+            p = np.vstack([p[:1], bend, p[first:]])
+            r = np.concatenate([r[:1], np.interp(np.linspace(0, 1, len(bend) + 2)[1:-1], [0, 1], [r[0], r[first]]),
+                                r[first:]])
+            if end == -1:
+                p, r = p[::-1], r[::-1]
         step = 0.5 * r.mean()
         p, r = _resample(p, r, step)
         for end in (0, -1):

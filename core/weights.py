@@ -10,8 +10,10 @@ A slice whose centre is equally near two bones (a joint) splits its vote; the sh
 a bone falls smoothly to zero once that bone is `blend` slice radii farther than the
 nearest one. Along a tube the distance to the next bone is the distance to the joint,
 so the weights cross over within `blend` radii either side of it: bending gives a fold,
-not a seam. The default 0.8 leaves the points one radius from a joint rigid even
-through slices tilted by 10 degrees (their centres sit r tan(10) = 0.18 r off).
+not a seam. The default 0.6 leaves the points one radius from a joint rigid even
+through slices tilted by 20 degrees (their centres sit r tan(20) = 0.36 r off), and
+still spreads a 60 degree bend over enough points that no neighbour pair stretches
+more than about 2x (tests/blender/test_rig.py measures both).
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from .bones import Bones
 from .errors import SliceRigError
 
 INFLUENCES = 4  # per point; what glTF and game engines accept
-BLEND = 0.8  # half-width of the blend across a joint, in slice radii
+BLEND = 0.6  # half-width of the blend across a joint, in slice radii
 MIN_WEIGHT = 1e-3  # smaller shares are dropped: they only clutter the vertex groups
 _CHUNK = 1 << 22  # elements of the largest temporary (rows x bones)
 
