@@ -1,19 +1,23 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Slice memberships + bones -> per-point bone weights (at most 4 influences).
 
-Each slice votes for the deforming bones nearest its centre; every point sums the votes
-of the slices it belongs to. Binding needs only the stored slices and the current bones,
-never the skeleton nodes, so "Rebind" after an artist has moved, added or deleted bones
-is the same call with the new bone list.
+Two steps, both vectorised over all points:
 
-A slice whose centre is equally near two bones (a joint) splits its vote; the share of
-a bone falls smoothly to zero once that bone is `blend` slice radii farther than the
-nearest one. Along a tube the distance to the next bone is the distance to the joint,
-so the weights cross over within `blend` radii either side of it: bending gives a fold,
-not a seam. The default 0.6 leaves the points one radius from a joint rigid even
-through slices tilted by 20 degrees (their centres sit r tan(20) = 0.36 r off), and
-still spreads a 60 degree bend over enough points that no neighbour pair stretches
-more than about 2x (tests/blender/test_rig.py measures both).
+1. Slices choose the bones. Each slice votes for the deforming bones nearest its
+   centre (every bone within VOTE slice radii of the nearest one, smoothly less); a
+   point sums the votes of the slices it belongs to, and its (up to 4) best-voted bones
+   are its candidates. Because a slice is the connected cross-section through its seed,
+   a point of one leg never gets the bone of the leg beside it, however close in space.
+2. The point's own place sets the shares: full weight for the candidate it lies
+   alongside, falling linearly to zero `blend` of its slice radius past that bone's end
+   (`_blend_along`). Across a joint of a tube the weights cross over within `blend` r
+   either side of the joint plane, exactly, whatever the tilt of the slices: points
+   farther than that move rigidly with their bone, and a 60 degree bend folds without
+   tearing (tests/blender/test_rig.py measures both, and the ±15% bone distance).
+
+Binding needs only the stored slices and the current bones, never the skeleton nodes, so
+"Rebind" after an artist has moved, added or deleted bones is the same call with the new
+bone list.
 """
 
 from __future__ import annotations
@@ -26,7 +30,8 @@ from .bones import Bones
 from .errors import SliceRigError
 
 INFLUENCES = 4  # per point; what glTF and game engines accept
-BLEND = 0.6  # half-width of the blend across a joint, in slice radii
+BLEND = 0.4  # half-width of the blend across a joint, in the point's mean slice radius
+VOTE = 1.2  # a slice nominates every bone within this many of its radii of the nearest one
 MIN_WEIGHT = 1e-3  # smaller shares are dropped: they only clutter the vertex groups
 _CHUNK = 1 << 22  # elements of the largest temporary (rows x bones)
 
@@ -56,7 +61,7 @@ def bind_weights(points: np.ndarray, point_ptr: np.ndarray, point_idx: np.ndarra
     if not (np.all(np.isfinite(head)) and np.all(np.isfinite(tail))):
         raise SliceRigError("Some bones have NaN or infinite coordinates; fix or delete them and bind again.")
 
-    vote_bone, vote_weight = _slice_votes(centre, radius, head, tail, blend)
+    vote_bone, vote_weight = _slice_votes(centre, radius, head, tail, VOTE)
     split = vote_weight[:, 1] > 0  # slices near a joint
     n, b = len(p), len(head)
     out_bone = np.zeros((n, INFLUENCES), np.int64)
@@ -80,8 +85,17 @@ def bind_weights(points: np.ndarray, point_ptr: np.ndarray, point_idx: np.ndarra
         tally = np.bincount(key, weights=share, minlength=(stop - start) * b)
         out_bone[start:stop], out_weight[start:stop] = _top(tally.reshape(stop - start, b))
 
+    # the candidates' shares from where each point lies along them
+    voted = np.flatnonzero(out_weight.sum(axis=1) > 0)
+    own_radius = np.bincount(np.repeat(np.arange(n), counts), weights=radius[idx], minlength=n) / np.maximum(counts, 1)
+    step = max(1, _CHUNK // (3 * INFLUENCES))
+    for first in range(0, len(voted), step):
+        rows = voted[first:first + step]
+        out_weight[rows] = _blend_along(p[rows], head, tail, out_bone[rows], out_weight[rows] > 0,
+                                        blend * own_radius[rows])
+
     # points that no slice reached (or whose votes vanished) take the nearest bone whole
-    lonely = np.flatnonzero(out_weight.sum(axis=1) <= 0)
+    lonely = np.setdiff1d(np.arange(n), voted)
     step = max(1, _CHUNK // (3 * b))
     for first in range(0, len(lonely), step):
         rows = lonely[first:first + step]
@@ -95,6 +109,29 @@ def bind_weights(points: np.ndarray, point_ptr: np.ndarray, point_idx: np.ndarra
     weight = out_weight.astype(np.float32)
     weight[:, 0] += np.float32(1.0) - weight.sum(axis=1)  # exact row sums after rounding
     return Weights(deform[out_bone].astype(np.int32), weight, int(len(lonely)))
+
+
+def _blend_along(p, head, tail, cand, valid, width) -> np.ndarray:
+    """(n,4) weights of the candidate bones `cand` (n,4) of points p (n,3): full weight on
+    the bone the point lies alongside, falling to zero over `width` past a bone's end.
+
+    A bone's excess is how far the point lies beyond the segment's ends along its axis,
+    plus how much farther from its axis the point is than from the nearest candidate's
+    (so across a junction the limb a point hangs in wins over the body beside it)."""
+    h, t = head[cand], tail[cand]  # (n,4,3)
+    ab = t - h
+    length_sq = np.maximum(np.einsum("nkj,nkj->nk", ab, ab), 1e-300)
+    u = np.einsum("nkj,nkj->nk", p[:, None] - h, ab) / length_sq
+    beyond = np.maximum(np.maximum(-u, u - 1.0), 0.0) * np.sqrt(length_sq)
+    foot = h + np.clip(u, 0.0, 1.0)[..., None] * ab
+    dist_sq = np.einsum("nkj,nkj->nk", p[:, None] - foot, p[:, None] - foot)
+    off_axis = np.sqrt(np.maximum(dist_sq - beyond**2, 0.0))
+    off_axis = np.where(valid, off_axis, np.inf)
+    excess = np.hypot(beyond, off_axis - off_axis.min(axis=1, keepdims=True))
+    excess = np.where(valid, excess, np.inf)
+    x = np.clip((excess - excess.min(axis=1, keepdims=True)) / np.maximum(width, 1e-300)[:, None], 0.0, 1.0)
+    w = np.where(valid, 1.0 - x, 0.0)
+    return w / w.sum(axis=1, keepdims=True)
 
 
 def segment_distance(p: np.ndarray, head: np.ndarray, tail: np.ndarray) -> np.ndarray:

@@ -16,7 +16,8 @@ import pytest
 from mathutils import Matrix
 
 import slice_rig
-from test_operators import select_only, tube_mesh, world_vertices
+from slice_rig.core.samples import make_sample
+from test_operators import cloud_object, select_only, tube_mesh, world_vertices
 
 ANGLE = math.radians(60.0)
 
@@ -52,17 +53,8 @@ def rig(rigged_tube, request):
     slice_rig.unregister()
 
 
-# The brief's bar is "rigid beyond one radius"; core/weights' blend (0.8 slice radii)
-# still leaks 1-2% of the bent bone's weight to the ring 1.1-1.4 r from the joint (tilted
-# slices reach that far), a 5-8% r error after a 60 degree bend. Beyond 1.5 r it is exact.
-WEIGHTS_LEAK = pytest.mark.xfail(
-    reason="core/weights: slices near a joint leak ~1-2% weight to points 1.1-1.4 r away", strict=True)
-BEND_CASES = pytest.mark.parametrize(
-    "rig, reach",
-    [("tube", 1.5), ("oval", 1.5),
-     pytest.param("tube", 1.0, marks=WEIGHTS_LEAK), pytest.param("oval", 1.0, marks=WEIGHTS_LEAK)],
-    indirect=["rig"],
-)
+BEND_CASES = pytest.mark.parametrize("rig", ["tube", "oval"], indirect=True)
+TEAR = 3.0  # the issue's bar: no rest-neighbour pair (8 nearest) stretched more than 3x, 99.9th percentile
 
 
 def middle_bone(obj, arm):
@@ -105,6 +97,35 @@ def deform_matrix(arm, name: str) -> np.ndarray:
     return np.array(arm.matrix_world @ pb.matrix @ bone.matrix_local.inverted() @ arm.matrix_world.inverted())
 
 
+def stretch(rest: np.ndarray, posed: np.ndarray, k: int = 8) -> np.ndarray:
+    """(N,k) posed / rest length of each point's pairs with its k nearest rest neighbours."""
+    from slice_rig.core.neighbours import Grid
+
+    nb, _ = Grid(rest, float(np.ptp(rest, axis=0).max()) / 50).knn(rest, k + 1)
+    nb = nb[:, 1:]
+    rest_len = np.linalg.norm(rest[:, None] - rest[nb], axis=2)
+    return np.linalg.norm(posed[:, None] - posed[nb], axis=2) / np.maximum(rest_len, 1e-12)
+
+
+def bone_segments(arm, posed: bool) -> tuple[np.ndarray, np.ndarray]:
+    """World heads and tails of the deforming bones, at rest or as posed."""
+    m = arm.matrix_world
+    bones = [(pb, pb.bone) for pb in arm.pose.bones if pb.bone.use_deform]
+    if posed:
+        return np.array([m @ pb.head for pb, _ in bones]), np.array([m @ pb.tail for pb, _ in bones])
+    return np.array([m @ b.head_local for _, b in bones]), np.array([m @ b.tail_local for _, b in bones])
+
+
+def bone_distance_kept(arm, rest: np.ndarray, posed: np.ndarray) -> float:
+    """Share of points whose distance to the nearest posed bone is within 15% of their rest
+    distance to the nearest rest bone."""
+    from slice_rig.core.weights import segment_distance
+
+    d_rest = segment_distance(rest, *bone_segments(arm, False)).min(axis=1)
+    d_posed = segment_distance(posed, *bone_segments(arm, True)).min(axis=1)
+    return float(np.mean(np.abs(d_posed / np.maximum(d_rest, 1e-12) - 1.0) <= 0.15))
+
+
 def joint_radius(obj, joint: np.ndarray) -> float:
     nodes = np.asarray(obj.slice_rig["nodes"]).reshape(-1, 3)
     radius = np.asarray(obj.slice_rig["radius"])
@@ -122,10 +143,15 @@ def test_at_rest_the_rig_leaves_every_point_in_place(rig):
     assert np.abs(world_vertices(obj, evaluated=True) - rest).max() < 1e-5
 
 
-@BEND_CASES
-def test_a_60_degree_bend_moves_points_away_from_the_joint_rigidly(rig, reach):
-    obj, arm = rig
-    bone = middle_bone(obj, arm)
+def bend_report(obj, arm, bone_name: str, reach: float = 1.0) -> dict:
+    """Rotate one bone 60 degrees about its X axis and measure what the issue judges:
+    - rigid: largest error, in local radii r at the joint, of the points farther than
+      `reach` r from the joint (from its cross-section disc: along the bone axis, or
+      beyond r from it) against moving rigidly with their bone, or staying put when
+      their nearest bone is not below the bent one;
+    - tear: 99.9th percentile stretch of the rest 8-neighbour pairs;
+    - kept: share of points whose distance to the nearest bone stays within 15%."""
+    bone = arm.data.bones[bone_name]
     rest = world_vertices(obj)
     m = np.array(arm.matrix_world)
     joint = m[:3, :3] @ np.array(bone.head_local) + m[:3, 3]
@@ -133,24 +159,107 @@ def test_a_60_degree_bend_moves_points_away_from_the_joint_rigidly(rig, reach):
     axis /= np.linalg.norm(axis)
     r = joint_radius(obj, joint)
 
-    bend(arm, bone.name)
+    bend(arm, bone_name)
     posed = world_vertices(obj, evaluated=True)
-    d = deform_matrix(arm, bone.name)
+    d = deform_matrix(arm, bone_name)
     expected = rest @ d[:3, :3].T + d[:3, 3]
 
-    names = [b.name for b in arm.data.bones]
-    moving = np.isin(np.array(names)[nearest_bone(rest, arm)], sorted(subtree(bone)))
-    # "away from the joint": more than `reach` local radii along the axis (a point beside
-    # the joint is within one radius of it by construction, whatever its bone)
-    far = np.abs((rest - joint) @ axis) > reach * r
-    assert (far & moving).sum() > 100 and (far & ~moving).sum() > 100
+    names = np.array([b.name for b in arm.data.bones])
+    moving = np.isin(names[nearest_bone(rest, arm)], sorted(subtree(bone)))
+    rel = rest - joint
+    along = rel @ axis
+    across = np.linalg.norm(rel - along[:, None] * axis, axis=1)
+    far = np.hypot(along, np.maximum(across - r, 0.0)) > reach * r
+    err = np.where(moving, np.linalg.norm(posed - expected, axis=1), np.linalg.norm(posed - rest, axis=1))
+    return dict(
+        rigid=float(err[far].max() / r), tear=float(np.percentile(stretch(rest, posed), 99.9)),
+        kept=bone_distance_kept(arm, rest, posed), far_moving=int((far & moving).sum()),
+        far_static=int((far & ~moving).sum()),
+        swing=float(np.linalg.norm(posed[far & moving] - rest[far & moving], axis=1).max(initial=0.0) / r))
 
-    err_moving = np.linalg.norm(posed[far & moving] - expected[far & moving], axis=1)
-    err_static = np.linalg.norm(posed[far & ~moving] - rest[far & ~moving], axis=1)
-    assert err_moving.max() < 0.01 * r, f"child side off by {err_moving.max() / r:.3%} of r"
-    assert err_static.max() < 0.01 * r, f"parent side off by {err_static.max() / r:.3%} of r"
-    # and the bend is really there: the far child side moved a lot
-    assert np.linalg.norm(posed[far & moving] - rest[far & moving], axis=1).max() > r
+
+def assert_bends_well(report: dict) -> None:
+    assert report["far_moving"] > 100 and report["far_static"] > 100, report
+    assert report["swing"] > 1.0, f"the bend is really there: the child side moves {report['swing']:.2f} r"
+    assert report["rigid"] < 0.01, f"points beyond one radius off rigid by {report['rigid']:.2%} of r"
+    assert report["tear"] < TEAR, f"neighbours stretched {report['tear']:.2f}x at the joint (99.9th percentile)"
+    assert report["kept"] >= 0.95, f"only {report['kept']:.1%} keep their distance to the bones within 15%"
+
+
+@BEND_CASES
+def test_a_60_degree_bend_is_rigid_beyond_one_radius_and_folds_without_tearing(rig):
+    obj, arm = rig
+    assert_bends_well(bend_report(obj, arm, middle_bone(obj, arm).name))
+
+
+@pytest.fixture
+def cloud_rig():
+    """A vertex-only tube cloud (6000 points), auto-rigged; add-on registered."""
+    slice_rig.register()
+    obj = cloud_object(make_sample("tube", "clean", 6000).points, "cloud")
+    select_only(obj)
+    assert bpy.ops.object.slice_rig_auto() == {"FINISHED"}
+    yield obj, obj.slice_rig.armature
+    slice_rig.unregister()
+
+
+def test_on_a_vertex_only_cloud_slice_weights_fold_where_blenders_automatic_weights_tear(cloud_rig):
+    obj, arm = cloud_rig
+    bone = middle_bone(obj, arm).name
+    ours = bend_report(obj, arm, bone)
+    assert_bends_well(ours)
+
+    # the same cloud and armature, parented With Automatic Weights instead
+    arm.pose.bones[bone].rotation_quaternion = (1, 0, 0, 0)
+    for mod in list(obj.modifiers):
+        obj.modifiers.remove(mod)
+    obj.vertex_groups.clear()
+    world = obj.matrix_world.copy()
+    obj.parent = None
+    obj.matrix_world = world
+    select_only(arm, obj)
+    assert bpy.ops.object.parent_set(type="ARMATURE_AUTO") == {"FINISHED"}
+    theirs = bend_report(obj, arm, bone)
+    assert theirs["tear"] > TEAR, f"automatic weights gave a smooth fold ({theirs['tear']:.2f}x)?"
+    assert theirs["tear"] > 2 * ours["tear"]
+
+
+@pytest.fixture(scope="module")
+def quadruped_blend(tmp_path_factory) -> str:
+    """The four-legged benchmark animal (20k points, vertex-only), auto-rigged once."""
+    path = str(tmp_path_factory.mktemp("quadruped") / "quadruped.blend")
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    slice_rig.register()
+    try:
+        obj = cloud_object(make_sample("quadruped", "clean", 20000).points, "quadruped")
+        select_only(obj)
+        assert bpy.ops.object.slice_rig_auto() == {"FINISHED"}
+        bpy.ops.wm.save_as_mainfile(filepath=path, copy=True)
+    finally:
+        slice_rig.unregister()
+    return path
+
+
+def _limb_root(arm, lowest: bool) -> str:
+    """First bone of the chain that ends lowest (a leg), or of the spine middle."""
+    if not lowest:
+        return next(b.name for b in arm.data.bones if b.name.startswith("spine") and b.parent and b.parent.use_deform)
+    leaf = min((b for b in arm.data.bones if not b.children), key=lambda b: (arm.matrix_world @ b.tail_local).z)
+    while leaf.parent is not None and len(leaf.parent.children) == 1:
+        leaf = leaf.parent
+    return leaf.name
+
+
+@pytest.mark.parametrize("lowest", [False, True], ids=["spine", "leg"])
+def test_the_four_legged_animal_bends_at_a_joint(quadruped_blend, lowest):
+    slice_rig.register()
+    try:
+        bpy.ops.wm.open_mainfile(filepath=quadruped_blend, load_ui=False)
+        obj = bpy.data.objects["quadruped"]
+        arm = obj.slice_rig.armature
+        assert_bends_well(bend_report(obj, arm, _limb_root(arm, lowest)))
+    finally:
+        slice_rig.unregister()
 
 
 def test_keyframes_interpolate_and_play_back_after_save_and_reload(rig, tmp_path):
