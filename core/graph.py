@@ -217,17 +217,22 @@ def place_junctions(pos: np.ndarray, rad: np.ndarray, adj: list[set[int]]) -> tu
                 continue
             c = q[sel].mean(axis=0)
             d = np.linalg.svd(q[sel] - c, full_matrices=False)[2][0]
-            m = (np.eye(3) - np.outer(d, d)) * float(np.median(rad[path])) ** 2  # thick axes are sure
-            a += m
-            b += m @ c
-            lines[(j, path[1])] = (c, d)
-        if len(lines) < 2 or np.linalg.cond(a) > 1e6:
+            w = float(np.median(rad[path])) ** 2  # thick axes are sure
+            m = np.eye(3) - np.outer(d, d)
+            a += w * m
+            b += w * (m @ c)
+            lines[(j, path[1])] = (c, d, w)
+        if len(lines) < 3 or np.linalg.cond(a) > 1e6:  # two axes alone meet anywhere along a bend
             continue
         x = np.linalg.solve(a, b)
-        if np.linalg.norm(x - pos[j]) <= big:  # farther: the branches disagree (a spurious junction)
+        # the axes must really meet there: spurious junctions between the turns of a coil
+        # have axes that pass each other far apart
+        miss = sum(w * float(np.sum(((np.eye(3) - np.outer(d, d)) @ (x - c)) ** 2)) for c, d, w in lines.values())
+        miss = np.sqrt(miss / sum(w for _, _, w in lines.values()))
+        if np.linalg.norm(x - pos[j]) <= 2.0 * big and miss <= 0.5 * big:
             pos[j] = x
             reach[j] = big
-            axes.update(lines)
+            axes.update({key: (c, d) for key, (c, d, _) in lines.items()})
     return reach, axes
 
 
