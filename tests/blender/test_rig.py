@@ -403,3 +403,26 @@ def test_the_demo_writes_a_posed_animated_quadruped(tmp_path):
         assert bpy.context.scene.frame_end == demo.CYCLE
     finally:
         slice_rig.unregister()
+
+
+def test_a_tiny_scan_in_two_islands_gets_bones_in_both_and_every_point_weighted():
+    """Scale must not matter (a 1 mm part, 0.1 mm thick) and separate islands of one
+    object each get their own bones."""
+    from test_operators import vertex_weights
+
+    tube = make_sample("tube", "clean", 3000).points * 0.001
+    islands = np.vstack([tube, tube + np.array([0.0006, 0.0, 0.0])])  # 6 radii apart
+    slice_rig.register()
+    try:
+        obj = cloud_object(islands, "tiny")
+        select_only(obj)
+        assert bpy.ops.object.slice_rig_auto() == {"FINISHED"}
+        arm = obj.slice_rig.armature
+        heads = np.array([arm.matrix_world @ b.head_local for b in arm.data.bones if b.use_deform])
+        for x0 in (0.0, 0.0006):
+            near = np.abs(heads[:, 0] - x0) < 0.0002
+            assert near.sum() >= 2, f"island at x={x0} has {near.sum()} bones"
+        assert np.allclose(vertex_weights(obj), 1.0, atol=1e-3), "every point is weighted"
+        assert_bends_well(bend_report(obj, arm, middle_bone(obj, arm).name))
+    finally:
+        slice_rig.unregister()
