@@ -21,8 +21,8 @@ from .params import SkeletonParams
 
 
 RING_SPACINGS = 4.0  # local radius / level spacing wanted for cutting
-_COARSE_POINTS = 2500  # the radius estimate starts on a level this small
-_SPARSE_SEEDS = 600  # ... from about this many seeds
+_COARSE_POINTS = 1500  # the radius estimate starts on the coarsest level with this many points
+_SPARSE_SEEDS = 600  # ... from the seeds of the first level with at most this many
 LINK = 2.0  # in-slab link distance, in level spacings
 _COMPANY = 4  # other slice centres a skeleton point needs within half its radius
 
@@ -98,7 +98,7 @@ def _cut_with_retries(levels: list[Level], params: SkeletonParams, seeds: np.nda
 def find_slices(levels: list[Level], params: SkeletonParams,
                 progress: Callable[[float, str], None], check: Callable[[], None]) -> Slices:
     # 1. the local radius, from sparse seeds cut coarse to fine
-    coarse_lv = next((i for i, lv in enumerate(levels) if len(lv.points) <= _COARSE_POINTS), len(levels) - 1)
+    coarse_lv = _coarsest_with(levels, _COARSE_POINTS)
     sparse_lv = next((i for i, lv in enumerate(levels) if len(lv.points) <= _SPARSE_SEEDS), len(levels) - 1)
     sparse = levels[sparse_lv]
     progress(0.05, "estimating local radius")
@@ -159,6 +159,13 @@ def find_slices(levels: list[Level], params: SkeletonParams,
     progress(0.72, "collecting slice members")
     ptr, idx = _members(base, centre, normal, extent, half, check)
     return Slices(centre, normal, radius, level_of, ptr, idx)
+
+
+def _coarsest_with(levels: list[Level], count: int) -> int:
+    """The coarsest level that still has `count` points (the finest if none has). Levels
+    quarter in size, so "the first below N" would land anywhere from N/4 to N with the
+    cloud's size: a leg resolved at one size would vanish at another."""
+    return max((i for i, lv in enumerate(levels) if len(lv.points) >= count), default=0)
 
 
 def _line_radius(level: Level, k: int = 48) -> np.ndarray:
