@@ -135,25 +135,47 @@ def extract_skeleton(points: np.ndarray, normals: np.ndarray | None = None,
 
 
 def _expand_members(ptr: np.ndarray, idx: np.ndarray, voxel: np.ndarray):
-    """Slice membership over level-0 voxels -> over every input point (both directions)."""
+    """Slice membership over level-0 voxels -> over every input point (both directions).
+
+    At a million points there are some 45 million memberships: the index arrays are
+    int32 whenever they fit, and both directions are gathered from the small voxel-level
+    tables (one int64 temporary of the output's size each), never argsorted at full size."""
     n_vox = int(voxel.max()) + 1
-    # voxel -> slices, CSR
+    n_slices = len(ptr) - 1
     rows = csr_rows(ptr)
+    # voxel -> slices (CSR), and voxel -> its input points (CSR)
     order = np.argsort(idx, kind="stable")
     v_ptr = np.concatenate([[0], np.cumsum(np.bincount(idx, minlength=n_vox))])
     v_slices = rows[order]
+    vox_count = np.bincount(voxel, minlength=n_vox)
+    vp_ptr = np.concatenate([[0], np.cumsum(vox_count)])
+    vp_points = np.argsort(voxel, kind="stable")
     # point -> slices: each point takes its voxel's list
     counts = np.diff(v_ptr)[voxel]
     point_ptr = np.concatenate([[0], np.cumsum(counts)])
-    starts = np.repeat(v_ptr[voxel], counts)
-    within = np.arange(int(point_ptr[-1])) - np.repeat(point_ptr[:-1], counts)
-    point_idx = v_slices[starts + within]
-    # slice -> points: transpose
-    point_of = csr_rows(point_ptr)
-    order = np.argsort(point_idx, kind="stable")
-    slice_ptr = np.concatenate([[0], np.cumsum(np.bincount(point_idx, minlength=len(ptr) - 1))])
-    slice_idx = point_of[order]
-    return point_ptr, point_idx.astype(np.int64), slice_ptr, slice_idx.astype(np.int64)
+    total = int(point_ptr[-1])
+    wide = np.int64 if max(total, len(voxel), n_slices) >= 2**31 - 1 else np.int32
+    point_idx = _gather(v_slices.astype(wide), v_ptr[voxel], counts, wide)
+    # slice -> points: each slice takes the points of its voxels, voxel by voxel
+    per_member = vox_count[idx]
+    slice_ptr = np.concatenate([[0], np.cumsum(np.bincount(rows, weights=per_member, minlength=n_slices).astype(np.int64))])
+    slice_idx = _gather(vp_points.astype(wide), vp_ptr[idx], per_member, wide)
+    return point_ptr, point_idx, slice_ptr, slice_idx
+
+
+def _gather(table: np.ndarray, starts: np.ndarray, counts: np.ndarray, dtype) -> np.ndarray:
+    """table[starts[0]:starts[0]+counts[0]] ++ table[starts[1]:...] ++ ..., with a single
+    temporary index array of the output's size (steps of 1, a jump at each run, cumsum)."""
+    total = int(counts.sum())
+    if total == 0:
+        return np.zeros(0, dtype)
+    keep = counts > 0
+    starts, counts = starts[keep].astype(np.int64), counts[keep].astype(np.int64)
+    step = np.ones(total, np.int64)
+    first = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    step[first] = starts - np.concatenate([[1], starts[:-1] + counts[:-1]]) + 1
+    np.cumsum(step, out=step)
+    return table[step]
 
 
 def _node_axes(nodes: np.ndarray, edges: np.ndarray) -> np.ndarray:

@@ -152,6 +152,10 @@ def test_result_is_a_tree_with_consistent_arrays(shape, tube, y_branch):
     assert sk.point_ptr.shape == (n + 1,) and sk.point_ptr[-1] == len(sk.point_idx)
     assert sk.slice_idx.min() >= 0 and sk.slice_idx.max() < n
     assert np.all(np.isfinite(sk.nodes)) and np.all(sk.radius > 0)
+    # the two membership tables are transposes of each other
+    by_point = np.repeat(np.arange(n), np.diff(sk.point_ptr)) * s + sk.point_idx
+    by_slice = sk.slice_idx * s + np.repeat(np.arange(s), np.diff(sk.slice_ptr))
+    assert np.array_equal(np.sort(by_point), np.sort(by_slice))
 
 
 @pytest.mark.parametrize("shape", ["tube", "y_branch", "legs"])
