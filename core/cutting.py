@@ -86,12 +86,15 @@ def _connected_from_seed(pts: np.ndarray, mask: np.ndarray, link: float) -> np.n
     plane that cuts two legs gives two rings, and keeping only the ring connected to the
     seed subsumes the split without a per-shape min_D.
     """
-    d2 = np.sum((pts[:, :, None, :] - pts[:, None, :, :]) ** 2, axis=3)
-    adj = (d2 < link * link) & mask[:, :, None] & mask[:, None, :]
+    # squared distances by the Gram identity: no (B, m, m, 3) temporary
+    sq = np.einsum("bmc,bmc->bm", pts, pts)
+    d2 = sq[:, :, None] + sq[:, None, :] - 2.0 * np.matmul(pts, pts.transpose(0, 2, 1))
+    adj = ((d2 < link * link) & mask[:, :, None] & mask[:, None, :]).astype(np.float32)
     reach = np.zeros(mask.shape, bool)
     reach[:, 0] = True
     for _ in range(mask.shape[1]):
-        grown = reach | np.any(adj & reach[:, None, :], axis=2)
+        # one step further: a batched matrix-vector product instead of a boolean any()
+        grown = reach | (np.matmul(adj, reach[..., None].astype(np.float32))[..., 0] > 0)
         if np.array_equal(grown, reach):
             break
         reach = grown
