@@ -58,20 +58,29 @@ def _sizes(q: np.ndarray, qn: np.ndarray, mask: np.ndarray, rim: np.ndarray, bor
     # batched matrix products instead of (seed, plane, point, xyz) temporaries
     d = np.matmul(q, planes.transpose(0, 2, 1)).transpose(0, 2, 1)  # (B,K,k)
     member = (np.abs(d) < half) & mask[:, None, :]
-    count = member.sum(axis=2)
     w = member.astype(np.float32)
+    count = np.matmul(w, np.ones((w.shape[2], 1), np.float32))[..., 0].astype(np.int64)
     centre = np.matmul(w, q) / np.maximum(count, 1)[..., None]  # (B,K,3)
     q2 = np.einsum("bkc,bkc->bk", q, q)
     c2 = np.einsum("bpc,bpc->bp", centre, centre)
-    qc = np.matmul(centre, q.transpose(0, 2, 1))  # (B,K,k)
-    dist = np.sqrt(np.maximum(q2[:, None, :] - 2.0 * qc + c2[:, :, None], 0.0))
+    # |q - centre| in place on one (B,K,k) buffer (same operation order as
+    # sqrt(max(q2 - 2 qc + c2, 0)), so the same bits)
+    dist = np.matmul(centre, q.transpose(0, 2, 1))  # (B,K,k)
+    dist *= -2.0
+    dist += q2[:, None, :]
+    dist += c2[:, :, None]
+    np.maximum(dist, 0.0, out=dist)
+    np.sqrt(dist, out=dist)
     size = np.einsum("bpk,bpk->bp", dist, w) / np.maximum(count, 1)
     size = np.where(count >= MIN_MEMBERS, size, np.inf)
-    facing = np.abs(np.matmul(qn, planes.transpose(0, 2, 1))).transpose(0, 2, 1)  # (B,K,k)
+    facing = np.matmul(qn, planes.transpose(0, 2, 1))
+    np.abs(facing, out=facing)
+    facing = facing.transpose(0, 2, 1)  # (B,K,k)
     grazing = np.einsum("bpk,bpk->bp", facing, w) > GRAZING * np.maximum(count, 1)
     size = np.where(grazing, np.inf, size)
-    rim_cut = np.any(member & rim[:, None, :], axis=2)
-    border_cut = np.any(member & border[:, None, :], axis=2)
+    # "any member on the rim / the border", as batched matrix-vector products
+    rim_cut = np.matmul(w, rim[..., None].astype(np.float32))[..., 0] > 0
+    border_cut = np.matmul(w, border[..., None].astype(np.float32))[..., 0] > 0
     clear = np.isfinite(size) & ~rim_cut & ~border_cut
     # every plane runs into the rim, but some only into the rim: the ball is too small
     rim_only = np.isfinite(size) & rim_cut & ~border_cut
