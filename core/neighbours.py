@@ -62,11 +62,16 @@ class Grid:
         starts = np.where(found, self.starts[pos], 0).ravel()
         total = int(counts.sum())
         rows = np.repeat(np.repeat(np.arange(len(q)), offsets.shape[0]), counts)
-        # position inside each cell run: arange(total) minus the run's first flat position
-        run_first = np.repeat(np.cumsum(counts) - counts, counts)
-        within = np.arange(total) - run_first
-        idx = self.order[np.repeat(starts, counts) + within]
-        return rows, idx
+        if total == 0:
+            return rows, np.zeros(0, np.int64)
+        # the cell runs' positions in self.order, on one buffer: steps of 1 with a jump
+        # at the start of each run, summed up
+        run = counts > 0
+        starts, counts = starts[run], counts[run]
+        step = np.ones(total, np.int64)
+        step[np.cumsum(counts) - counts] = starts - np.concatenate([[1], starts[:-1] + counts[:-1]]) + 1
+        np.cumsum(step, out=step)
+        return rows, self.order[step]
 
     def radius(self, queries: np.ndarray, radius: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """All points within `radius` (scalar or per query) of each query, as CSR (ptr, idx)."""
@@ -87,7 +92,9 @@ class Grid:
             q = queries[lo : lo + chunk]
             rq = rad[lo : lo + chunk]
             rows, idx = self._candidates(q, reach)
-            d2 = np.sum((self.points[idx] - q[rows]) ** 2, axis=1)
+            diff = self.points[idx]
+            diff -= q[rows]
+            d2 = np.einsum("ij,ij->i", diff, diff)
             keep = d2 <= rq[rows] ** 2
             rows, idx = rows[keep], idx[keep]
             counts = np.bincount(rows, minlength=len(q))
@@ -114,7 +121,9 @@ class Grid:
                 reach = int(np.ceil(scan / grid.cell - 1e-9))
                 rows, idx = grid._candidates(q[todo], reach)
                 counts = np.bincount(rows, minlength=len(todo))
-                d2 = np.sum((self.points[idx] - q[todo][rows]) ** 2, axis=1)
+                diff = self.points[idx]
+                diff -= q[todo][rows]
+                d2 = np.einsum("ij,ij->i", diff, diff)
                 width = int(counts.max()) if len(counts) else 0
                 pad = np.full((len(todo), max(width, k)), np.inf)
                 col = np.arange(len(rows)) - np.repeat(np.cumsum(counts) - counts, counts)
