@@ -60,18 +60,8 @@ class Grid:
         found = inside & (self.keys[pos] == keys)
         counts = np.where(found, self.counts[pos], 0).ravel()
         starts = np.where(found, self.starts[pos], 0).ravel()
-        total = int(counts.sum())
         rows = np.repeat(np.repeat(np.arange(len(q)), offsets.shape[0]), counts)
-        if total == 0:
-            return rows, np.zeros(0, np.int64)
-        # the cell runs' positions in self.order, on one buffer: steps of 1 with a jump
-        # at the start of each run, summed up
-        run = counts > 0
-        starts, counts = starts[run], counts[run]
-        step = np.ones(total, np.int64)
-        step[np.cumsum(counts) - counts] = starts - np.concatenate([[1], starts[:-1] + counts[:-1]]) + 1
-        np.cumsum(step, out=step)
-        return rows, self.order[step]
+        return rows, self.order[run_positions(starts, counts)]
 
     def radius(self, queries: np.ndarray, radius: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """All points within `radius` (scalar or per query) of each query, as CSR (ptr, idx)."""
@@ -151,3 +141,18 @@ class Grid:
 def csr_rows(ptr: np.ndarray) -> np.ndarray:
     """Row index of every entry of a CSR structure."""
     return np.repeat(np.arange(len(ptr) - 1), np.diff(ptr))
+
+
+def run_positions(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """starts[0], starts[0]+1, ..., starts[0]+counts[0]-1, starts[1], ...: the positions
+    of consecutive runs, built on a single int64 buffer (steps of 1, a jump at the start
+    of each run, summed up) instead of arange, repeat and their sum."""
+    starts, counts = np.asarray(starts, np.int64), np.asarray(counts, np.int64)
+    run = counts > 0
+    starts, counts = starts[run], counts[run]
+    total = int(counts.sum())
+    step = np.ones(total, np.int64)
+    if total:
+        step[np.cumsum(counts) - counts] = starts - np.concatenate([[1], starts[:-1] + counts[:-1]]) + 1
+        np.cumsum(step, out=step)
+    return step

@@ -11,7 +11,7 @@ import numpy as np
 from .errors import Cancelled, SliceRigError
 from .graph import build_tree
 from .levels import build_levels
-from .neighbours import Grid, csr_rows
+from .neighbours import Grid, csr_rows, run_positions
 from .params import SkeletonParams
 from .slices import find_slices
 
@@ -155,27 +155,12 @@ def _expand_members(ptr: np.ndarray, idx: np.ndarray, voxel: np.ndarray):
     point_ptr = np.concatenate([[0], np.cumsum(counts)])
     total = int(point_ptr[-1])
     wide = np.int64 if max(total, len(voxel), n_slices) >= 2**31 - 1 else np.int32
-    point_idx = _gather(v_slices.astype(wide), v_ptr[voxel], counts, wide)
+    point_idx = v_slices.astype(wide)[run_positions(v_ptr[voxel], counts)]
     # slice -> points: each slice takes the points of its voxels, voxel by voxel
     per_member = vox_count[idx]
     slice_ptr = np.concatenate([[0], np.cumsum(np.bincount(rows, weights=per_member, minlength=n_slices).astype(np.int64))])
-    slice_idx = _gather(vp_points.astype(wide), vp_ptr[idx], per_member, wide)
+    slice_idx = vp_points.astype(wide)[run_positions(vp_ptr[idx], per_member)]
     return point_ptr, point_idx, slice_ptr, slice_idx
-
-
-def _gather(table: np.ndarray, starts: np.ndarray, counts: np.ndarray, dtype) -> np.ndarray:
-    """table[starts[0]:starts[0]+counts[0]] ++ table[starts[1]:...] ++ ..., with a single
-    temporary index array of the output's size (steps of 1, a jump at each run, cumsum)."""
-    total = int(counts.sum())
-    if total == 0:
-        return np.zeros(0, dtype)
-    keep = counts > 0
-    starts, counts = starts[keep].astype(np.int64), counts[keep].astype(np.int64)
-    step = np.ones(total, np.int64)
-    first = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    step[first] = starts - np.concatenate([[1], starts[:-1] + counts[:-1]]) + 1
-    np.cumsum(step, out=step)
-    return table[step]
 
 
 def _node_axes(nodes: np.ndarray, edges: np.ndarray) -> np.ndarray:
