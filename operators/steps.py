@@ -214,11 +214,15 @@ class Job:
     def compute(self, update: Callable[[float], None] | None = None, cancel: Cancel | None = None) -> None:
         count = len(self.scans)
         share = 0.9 if self.rig else 1.0  # weights take the last tenth of Rig Selected
+
+        def report(fraction: float) -> None:
+            self.fraction = fraction
+            if update is not None:
+                update(fraction)
+
         for i, scan in enumerate(self.scans):
             def part(fraction: float, message: str = "", i=i) -> None:
-                self.fraction = (i + share * min(max(float(fraction), 0.0), 1.0)) / count
-                if update is not None:
-                    update(self.fraction)
+                report((i + share * min(max(float(fraction), 0.0), 1.0)) / count)
 
             try:
                 scan.skeleton = extract_skeleton(scan.points, scan.normals, self.params, progress=part, cancel=cancel)
@@ -230,7 +234,7 @@ class Job:
                 scan.bones = _bones(scan.name, sk.nodes, sk.edges, sk.radius, self.bone_length)
                 scan.weights = _weights(scan.name, scan.points, sk, scan.bones)
                 scan.out.bones, scan.out.unweighted = len(scan.bones.names), int(scan.weights.fallback)
-            part(1.0 / share)
+            report((i + 1) / count)
 
     def _check_unchanged(self) -> None:
         """The objects may have changed while a worker thread computed (the viewport stays
