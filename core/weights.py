@@ -144,13 +144,15 @@ def segment_distance(p: np.ndarray, head: np.ndarray, tail: np.ndarray) -> np.nd
     return np.sqrt(np.einsum("nbj,nbj->nb", ap, ap))
 
 
-def _slice_votes(centre, radius, head, tail, blend) -> tuple[np.ndarray, np.ndarray]:
-    """(S,4) bones and (S,4) shares (summing to 1, largest first) of every slice's vote."""
+def _slice_votes(centre, radius, head, tail, reach) -> tuple[np.ndarray, np.ndarray]:
+    """(S,4) bones and (S,4) shares (summing to 1, largest first) of every slice's vote:
+    the nearest bone, and the others less the farther they are, down to none at `reach`
+    slice radii farther than the nearest."""
     s, b = len(centre), len(head)
     k = min(INFLUENCES, b)
     bone = np.zeros((s, INFLUENCES), np.int64)
     share = np.zeros((s, INFLUENCES))
-    width = blend * np.maximum(radius, 1e-12 * max(float(np.ptp(centre, axis=0).max()), 1e-300))
+    width = reach * np.maximum(radius, 1e-12 * max(float(np.ptp(centre, axis=0).max()), 1e-300))
     step = max(1, _CHUNK // (3 * b))
     for first in range(0, s, step):
         sl = slice(first, min(s, first + step))
