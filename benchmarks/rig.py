@@ -18,7 +18,6 @@ import statistics
 import sys
 import time
 
-import numpy as np
 
 TARGETS = {"Rig Selected (end to end)": 8.0, "Bind (weights + vertex groups)": 3.0}
 
@@ -42,18 +41,14 @@ def main(argv: list[str] | None = None) -> int:
 
     from .. import register, unregister
     from ..core.samples import quadruped_cloud
+    from ..pipeline.demo import link_cloud, select
 
     points = quadruped_cloud(args.points).points
     bpy.ops.wm.read_factory_settings(use_empty=True)
     register()
     try:
-        mesh = bpy.data.meshes.new("quadruped")
-        mesh.vertices.add(len(points))
-        mesh.vertices.foreach_set("co", points.astype(np.float32).ravel())
-        obj = bpy.data.objects.new("quadruped", mesh)
-        bpy.context.scene.collection.objects.link(obj)
-        obj.select_set(True)
-        bpy.context.view_layer.objects.active = obj
+        obj = link_cloud(bpy, "quadruped", points)
+        select(bpy, [obj])
         times = {name: [] for name in TARGETS}
         for _ in range(args.repeats):
             times["Rig Selected (end to end)"].append(_timed(bpy.ops.object.slice_rig_auto))

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import SliceRigError
+from .graph import connected_parts
 
 SHORT_CHAIN = 0.5  # chains shorter than this many radii of their first node give no bones
 MIRROR_TOLERANCE = 1.0  # mirrored chains pair when they match within this many radii (mean)
@@ -206,25 +207,12 @@ def _adjacency(m: int, edges: np.ndarray) -> list[list[int]]:
 
 def _components(adj: list[list[int]]) -> list[list[int]]:
     """Connected parts with at least one edge; SliceRigError if one has a loop."""
-    seen = np.zeros(len(adj), bool)
-    out = []
-    for s in range(len(adj)):
-        if seen[s] or not adj[s]:
-            continue
-        seen[s] = True
-        stack, part = [s], []
-        while stack:
-            v = stack.pop()
-            part.append(v)
-            for w in adj[v]:
-                if not seen[w]:
-                    seen[w] = True
-                    stack.append(w)
+    parts = connected_parts(adj)
+    for part in parts:
         if sum(len(adj[v]) for v in part) // 2 != len(part) - 1:
             raise SliceRigError("The skeleton has a loop, so it is not a tree and has no root to hang bones from. "
                                 "Extract the skeleton again, or cut the loop.")
-        out.append(part)
-    return out
+    return parts
 
 
 def _paths(adj: list[list[int]], part: list[int]) -> list[list[int]]:

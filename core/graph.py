@@ -158,26 +158,33 @@ def prune_twigs(pos: np.ndarray, rad: np.ndarray, adj: list[set[int]], factor: f
             removed.update(path[:-1])
 
 
+def connected_parts(adj) -> list[list[int]]:
+    """Node lists of the connected parts that have at least one edge (`adj[i]`: the
+    neighbours of node i, any iterable)."""
+    seen = np.zeros(len(adj), bool)
+    out = []
+    for s in range(len(adj)):
+        if seen[s] or not adj[s]:
+            continue
+        seen[s] = True
+        stack, part = [s], []
+        while stack:
+            v = stack.pop()
+            part.append(v)
+            for w in adj[v]:
+                if not seen[w]:
+                    seen[w] = True
+                    stack.append(w)
+        out.append(part)
+    return out
+
+
 def drop_specks(pos: np.ndarray, rad: np.ndarray, adj: list[set[int]], factor: float = 0.5) -> None:
     """Parts shorter than `factor` of their own largest radius (a few stray slices at a tip
     that no bridge reached) are not limbs: their edges go, unless nothing else is left.
     The points they covered are weighted to the nearest bone instead."""
-    seen = np.zeros(len(adj), bool)
-    parts = []
-    for s in range(len(adj)):
-        if seen[s] or not adj[s]:
-            continue
-        part, todo = [], [s]
-        seen[s] = True
-        while todo:
-            a = todo.pop()
-            part.append(a)
-            for b in adj[a]:
-                if not seen[b]:
-                    seen[b] = True
-                    todo.append(b)
-        length = sum(float(np.linalg.norm(pos[a] - pos[b])) for a in part for b in adj[a] if a < b)
-        parts.append((length, part))
+    parts = [(sum(float(np.linalg.norm(pos[a] - pos[b])) for a in part for b in adj[a] if a < b), part)
+             for part in connected_parts(adj)]
     if len(parts) < 2:
         return
     longest = max(length for length, _ in parts)

@@ -62,7 +62,8 @@ def parse(argv) -> argparse.Namespace:
 # --------------------------------------------------------------------------------- input
 
 
-def _link_cloud(bpy, name: str, points: np.ndarray):
+def link_cloud(bpy, name: str, points: np.ndarray):
+    """`points` as a vertex-only mesh object linked to the scene (how a point scan arrives)."""
     mesh = bpy.data.meshes.new(name)
     mesh.vertices.add(len(points))
     mesh.vertices.foreach_set("co", np.asarray(points, dtype=np.float32).ravel())
@@ -77,7 +78,7 @@ def load_scan(bpy, path: str | None, n_points: int):
     if path is None:
         from ..core.samples import quadruped_cloud
 
-        return _link_cloud(bpy, "quadruped", quadruped_cloud(n_points).points)
+        return link_cloud(bpy, "quadruped", quadruped_cloud(n_points).points)
     p = Path(path)
     if not p.is_file():
         raise SliceRigError(f"No such scan file: {p}")
@@ -86,7 +87,7 @@ def load_scan(bpy, path: str | None, n_points: int):
         from ..core.pointio import read_points
 
         points, _ = read_points(p)
-        return _link_cloud(bpy, p.stem, points)
+        return link_cloud(bpy, p.stem, points)
     kind = IMPORTERS.get(ext)
     if kind is None:
         known = ", ".join(sorted(set(IMPORTERS) | POINT_FILES))

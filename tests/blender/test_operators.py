@@ -14,6 +14,7 @@ import slice_rig
 from slice_rig.core.errors import Cancelled, SliceRigError
 from slice_rig.core.samples import make_sample
 from slice_rig.operators import background, steps
+from slice_rig.pipeline import demo
 
 OPS = ("extract", "build", "bind", "rebind", "remove", "auto")
 STORED = ("matrix", "nodes", "edges", "radius", "slice_centre", "slice_radius", "point_ptr", "point_idx")
@@ -44,11 +45,7 @@ def select_only(*objs):
 
 def cloud_object(points: np.ndarray, name: str = "scan"):
     """A vertex-only mesh, the way a point scan arrives."""
-    mesh = bpy.data.meshes.new(name)
-    mesh.vertices.add(len(points))
-    mesh.vertices.foreach_set("co", np.asarray(points, dtype=np.float32).ravel())
-    mesh.update()
-    return link(bpy.data.objects.new(name, mesh))
+    return demo.link_cloud(bpy, name, points)
 
 
 def tube_mesh(name: str = "tube", radius: float = 0.1, length: float = 1.0, rings: int = 61, segments: int = 40):
@@ -442,16 +439,10 @@ def test_auto_rig_runs_from_the_installed_extension_zip(installed_blender):
     """The operators work as `bl_ext.user_default.slice_rig` too (relative imports only)."""
     out = installed_blender(
         """
-        import numpy as np
         samples = importlib.import_module(MODULE + ".core.samples")
-        pts = samples.make_sample("tube", "clean", 2000).points
-        mesh = bpy.data.meshes.new("scan")
-        mesh.vertices.add(len(pts))
-        mesh.vertices.foreach_set("co", pts.astype(np.float32).ravel())
-        obj = bpy.data.objects.new("scan", mesh)
-        bpy.context.scene.collection.objects.link(obj)
-        obj.select_set(True)
-        bpy.context.view_layer.objects.active = obj
+        demo = importlib.import_module(MODULE + ".pipeline.demo")
+        obj = demo.link_cloud(bpy, "scan", samples.make_sample("tube", "clean", 2000).points)
+        demo.select(bpy, [obj])
         result["auto"] = sorted(bpy.ops.object.slice_rig_auto())
         result["bones"] = len(obj.slice_rig.armature.data.bones)
         result["groups"] = len(obj.vertex_groups)  # the deforming bones: all but the root

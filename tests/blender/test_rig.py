@@ -22,24 +22,32 @@ from test_operators import cloud_object, select_only, tube_mesh, world_vertices
 ANGLE = math.radians(60.0)
 
 
-@pytest.fixture(scope="session")
-def rigged_tube(tmp_path_factory) -> str:
-    """Path of a .blend with the tubes 'tube' and 'oval' auto-rigged, at rest."""
-    path = str(tmp_path_factory.mktemp("rig") / "tube.blend")
+def rig_and_save(path: str, make_scans) -> str:
+    """In an empty scene: `make_scans()` -> objects, Rig Selected on them, saved to `path`."""
     bpy.ops.wm.read_factory_settings(use_empty=True)
     slice_rig.register()
     try:
-        tube, oval = tube_mesh("tube"), tube_mesh("oval")
-        tube.location = oval.location = (0.4, -0.3, 0.2)  # each is rigged from its own points
-        tube.rotation_euler = oval.rotation_euler = (math.radians(30), 0.0, math.radians(45))
-        tube.scale, oval.scale = (1.2, 1.2, 1.2), (1.2, 1.0, 0.9)
+        scans = make_scans()
         bpy.context.view_layer.update()
-        select_only(tube, oval)
+        select_only(*scans)
         assert bpy.ops.object.slice_rig_auto() == {"FINISHED"}
         bpy.ops.wm.save_as_mainfile(filepath=path, copy=True)
     finally:
         slice_rig.unregister()
     return path
+
+
+@pytest.fixture(scope="session")
+def rigged_tube(tmp_path_factory) -> str:
+    """Path of a .blend with the tubes 'tube' and 'oval' auto-rigged, at rest."""
+    def tubes():
+        tube, oval = tube_mesh("tube"), tube_mesh("oval")
+        tube.location = oval.location = (0.4, -0.3, 0.2)  # each is rigged from its own points
+        tube.rotation_euler = oval.rotation_euler = (math.radians(30), 0.0, math.radians(45))
+        tube.scale, oval.scale = (1.2, 1.2, 1.2), (1.2, 1.0, 0.9)
+        return tube, oval
+
+    return rig_and_save(str(tmp_path_factory.mktemp("rig") / "tube.blend"), tubes)
 
 
 @pytest.fixture
@@ -227,17 +235,8 @@ def test_on_a_vertex_only_cloud_slice_weights_fold_where_blenders_automatic_weig
 @pytest.fixture(scope="module")
 def quadruped_blend(tmp_path_factory) -> str:
     """The four-legged benchmark animal (20k points, vertex-only), auto-rigged once."""
-    path = str(tmp_path_factory.mktemp("quadruped") / "quadruped.blend")
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    slice_rig.register()
-    try:
-        obj = cloud_object(make_sample("quadruped", "clean", 20000).points, "quadruped")
-        select_only(obj)
-        assert bpy.ops.object.slice_rig_auto() == {"FINISHED"}
-        bpy.ops.wm.save_as_mainfile(filepath=path, copy=True)
-    finally:
-        slice_rig.unregister()
-    return path
+    return rig_and_save(str(tmp_path_factory.mktemp("quadruped") / "quadruped.blend"),
+                        lambda: [cloud_object(make_sample("quadruped", "clean", 20000).points, "quadruped")])
 
 
 def _limb_root(arm, lowest: bool) -> str:
