@@ -20,6 +20,7 @@ from .neighbours import Grid, csr_rows
 MIN_MEMBERS = 8  # a slice with fewer points is a tangent-like sliver, not a cross-section
 GRAZING = 0.6  # mean |normal . plane normal| above which a slice grazes the surface
 ALIGNED = 0.75  # cosine between P's normal line and P -> centre for a true cross-section
+TOP = 4  # planes per sweep whose size is evaluated exactly
 _BUDGET = 1_500_000  # seeds x candidates x planes per batch: bounds temporary memory
 
 
@@ -46,46 +47,79 @@ def _frame(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return u, np.cross(n, u)
 
 
-def _sizes(q: np.ndarray, qn: np.ndarray, mask: np.ndarray, rim: np.ndarray, border: np.ndarray,
-           planes: np.ndarray, half: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Paper's slice size for every (seed, plane): mean distance from the slice centre.
+def _features(q: np.ndarray, qn: np.ndarray, rim: np.ndarray, border: np.ndarray) -> np.ndarray:
+    """Per candidate point, what a slice sums over its members: 1, the position, its
+    squared length, the rim and border flags, and the six second moments of the normal."""
+    f = np.empty(q.shape[:2] + (13,), np.float32)
+    f[..., 0] = 1.0
+    f[..., 1:4] = q
+    f[..., 4] = np.einsum("bkc,bkc->bk", q, q)
+    f[..., 5] = rim
+    f[..., 6] = border
+    f[..., 7:10] = qn * qn
+    f[..., 10] = qn[..., 0] * qn[..., 1]
+    f[..., 11] = qn[..., 0] * qn[..., 2]
+    f[..., 12] = qn[..., 1] * qn[..., 2]
+    return f
 
-    A slice that touches a `rim` point (near the edge of the search ball) or a `border`
-    point (the open border of the scan) is truncated: cut short, it looks smaller than any true cross-section,
-    which is what produces the paper's noise at open tube ends. Such slices only count
-    when every plane of the sweep is truncated.
-    """
-    # batched matrix products instead of (seed, plane, point, xyz) temporaries
-    d = np.matmul(q, planes.transpose(0, 2, 1)).transpose(0, 2, 1)  # (B,K,k)
-    member = (np.abs(d) < half) & mask[:, None, :]
-    w = member.astype(np.float32)
-    count = np.matmul(w, np.ones((w.shape[2], 1), np.float32))[..., 0].astype(np.int64)
-    centre = np.matmul(w, q) / np.maximum(count, 1)[..., None]  # (B,K,3)
-    q2 = np.einsum("bkc,bkc->bk", q, q)
-    c2 = np.einsum("bpc,bpc->bp", centre, centre)
-    # |q - centre| in place on one (B,K,k) buffer (same operation order as
-    # sqrt(max(q2 - 2 qc + c2, 0)), so the same bits)
-    dist = np.matmul(centre, q.transpose(0, 2, 1))  # (B,K,k)
+
+def _best_plane(q: np.ndarray, qn: np.ndarray, mask: np.ndarray, feats: np.ndarray, planes: np.ndarray,
+                half: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The smallest slice of each seed's sweep, by the paper's size: the mean distance
+    from the slice centre to its points.
+
+    A slice that touches a rim point (near the edge of the search ball) or a border
+    point (the open border of the scan) is truncated: cut short, it looks smaller than
+    any true cross-section, which is what produces the paper's noise at open tube ends.
+    A slice whose members' normals face the plane normal (mean |cos| > GRAZING) runs
+    along the surface, not across it. Neither can win.
+
+    Two stages, so that no (seed, plane, point) array is touched more than a few times:
+    one matrix product gives every plane's count, centroid, RMS radius, rim and border
+    hits and normal moments; the mean distance and the mean |cos| are then evaluated
+    exactly on the TOP planes by RMS radius (mean <= RMS, and they rank alike).
+    Returns the winning plane index (-1: none), whether any plane was clear, and whether
+    the only obstacle was the rim (the ball is too small)."""
+    b = np.arange(len(q))[:, None]
+    d = np.matmul(planes, q.transpose(0, 2, 1))  # (B,K,k)
+    np.abs(d, out=d)
+    member = d < half
+    member &= mask[:, None, :]
+    sums = np.matmul(member.astype(np.float32), feats)  # (B,K,13)
+    count = sums[..., 0]
+    inv = 1.0 / np.maximum(count, 1.0)
+    centre = sums[..., 1:4] * inv[..., None]
+    rms = np.sqrt(np.maximum(sums[..., 4] * inv - np.einsum("bpc,bpc->bp", centre, centre), 0.0))
+    m = planes
+    cos2 = (sums[..., 7] * m[..., 0] ** 2 + sums[..., 8] * m[..., 1] ** 2 + sums[..., 9] * m[..., 2] ** 2
+            + 2.0 * (sums[..., 10] * m[..., 0] * m[..., 1] + sums[..., 11] * m[..., 0] * m[..., 2]
+                     + sums[..., 12] * m[..., 1] * m[..., 2])) * inv
+    enough = count >= MIN_MEMBERS
+    # |cos| >= cos^2, so a mean cos^2 over GRAZING is grazing for sure
+    may_cross = enough & (cos2 <= GRAZING)
+    rim_cut, border_cut = sums[..., 5] > 0, sums[..., 6] > 0
+    candidate = may_cross & ~rim_cut & ~border_cut
+    top = np.argpartition(np.where(candidate, rms, np.inf), TOP - 1, axis=1)[:, :TOP]  # (B,T)
+    # exact size and facing of the TOP planes
+    pt = planes[b, top]  # (B,T,3)
+    wt = ((np.abs(np.matmul(pt, q.transpose(0, 2, 1))) < half) & mask[:, None, :]).astype(np.float32)
+    ct = centre[b, top]
+    dist = np.matmul(ct, q.transpose(0, 2, 1))  # (B,T,k): |q - c| by the Gram identity
     dist *= -2.0
-    dist += q2[:, None, :]
-    dist += c2[:, :, None]
+    dist += feats[:, None, :, 4]
+    dist += np.einsum("btc,btc->bt", ct, ct)[:, :, None]
     np.maximum(dist, 0.0, out=dist)
     np.sqrt(dist, out=dist)
-    size = np.einsum("bpk,bpk->bp", dist, w) / np.maximum(count, 1)
-    size = np.where(count >= MIN_MEMBERS, size, np.inf)
-    facing = np.matmul(qn, planes.transpose(0, 2, 1))
-    np.abs(facing, out=facing)
-    facing = facing.transpose(0, 2, 1)  # (B,K,k)
-    grazing = np.einsum("bpk,bpk->bp", facing, w) > GRAZING * np.maximum(count, 1)
-    size = np.where(grazing, np.inf, size)
-    # "any member on the rim / the border", as batched matrix-vector products
-    rim_cut = np.matmul(w, rim[..., None].astype(np.float32))[..., 0] > 0
-    border_cut = np.matmul(w, border[..., None].astype(np.float32))[..., 0] > 0
-    clear = np.isfinite(size) & ~rim_cut & ~border_cut
+    size = np.einsum("btk,btk->bt", dist, wt) * inv[b, top]
+    facing = np.abs(np.matmul(pt, qn.transpose(0, 2, 1)))
+    crosses = np.einsum("btk,btk->bt", facing, wt) <= GRAZING * count[b, top]
+    size = np.where(candidate[b, top] & crosses, size, np.inf)
+    pick = np.argmin(size, axis=1)
+    clear = np.isfinite(size[b[:, 0], pick])
+    best = np.where(clear, top[b[:, 0], pick], -1)
     # every plane runs into the rim, but some only into the rim: the ball is too small
-    rim_only = np.isfinite(size) & rim_cut & ~border_cut
-    too_small = ~clear.any(axis=1) & rim_only.any(axis=1)
-    return np.where(clear, size, np.inf), clear.any(axis=1), too_small
+    too_small = ~clear & (may_cross & rim_cut & ~border_cut).any(axis=1)
+    return best, clear, too_small
 
 
 def _connected_from_seed(pts: np.ndarray, mask: np.ndarray, link: float) -> np.ndarray:
@@ -189,11 +223,12 @@ def optimal_cuts(
 
         u, v = _frame(n)
         planes1 = np.cos(alphas)[None, :, None] * u[:, None] + np.sin(alphas)[None, :, None] * v[:, None]
-        s1, clear1, small1 = _sizes(q, qn, mask, rim, on_border, planes1.astype(np.float32), half)
-        best1 = planes1[np.arange(hi - lo), np.argmin(s1, axis=1)]
+        feats = _features(q, qn, rim, on_border)
+        i1, clear1, small1 = _best_plane(q, qn, mask, feats, planes1.astype(np.float32), half)
+        best1 = planes1[np.arange(hi - lo), np.maximum(i1, 0)]
         planes2 = np.cos(phis)[None, :, None] * best1[:, None] + np.sin(phis)[None, :, None] * n[:, None]
-        s2, clear2, small2 = _sizes(q, qn, mask, rim, on_border, planes2.astype(np.float32), half)
-        m = planes2[np.arange(hi - lo), np.argmin(s2, axis=1)]
+        i2, clear2, small2 = _best_plane(q, qn, mask, feats, planes2.astype(np.float32), half)
+        m = planes2[np.arange(hi - lo), np.maximum(i2, 0)]
 
         # the winning slice, reduced to the part connected to the seed
         d = np.einsum("bkc,bc->bk", q, m.astype(np.float32))

@@ -25,6 +25,7 @@ _COARSE_POINTS = 1500  # the radius estimate starts on the coarsest level with t
 _SPARSE_SEEDS = 600  # ... from the seeds of the first level with at most this many
 LINK = 2.0  # in-slab link distance, in level spacings
 _COMPANY = 4  # other slice centres a skeleton point needs within half its radius
+_ALIKE = 0.3  # ... with a radius within this share of its own
 
 
 @dataclass(frozen=True)
@@ -184,8 +185,12 @@ def _consensus(centre: np.ndarray, radius: np.ndarray) -> np.ndarray:
     so a true skeleton point has many neighbours within half a radius; a slice that went
     astray (a plane through two parts, a tip) stands alone."""
     grid = Grid(centre, max(float(np.median(radius)) * 0.5, 1e-12))
-    ptr, _ = grid.radius(centre, 0.5 * radius)
-    return np.diff(ptr) > _COMPANY
+    ptr, idx = grid.radius(centre, 0.5 * radius)
+    # company means the same ring: a bloated slice (an oblique cut through a bend) has a
+    # wide circle of "company" among the true centres, but not of its own size
+    rows = csr_rows(ptr)
+    alike = np.abs(radius[idx] - radius[rows]) < _ALIKE * radius[rows]
+    return np.bincount(rows[alike], minlength=len(centre)) > _COMPANY
 
 
 def _take(c: Cuts, keep: np.ndarray) -> Cuts:
