@@ -15,7 +15,7 @@ from typing import Callable
 
 import numpy as np
 
-from .neighbours import Grid, csr_rows
+from .neighbours import Grid, csr_rows, run_positions
 
 MIN_MEMBERS = 8  # a slice with fewer points is a tangent-like sliver, not a cross-section
 GRAZING = 0.6  # mean |normal . plane normal| above which a slice grazes the surface
@@ -36,6 +36,26 @@ class Cuts:
     valid: np.ndarray  # (B,) bool: enough points for a cross-section, not cut by a border
     members: np.ndarray  # (B,) points in the slice
     resolved: np.ndarray  # (B,) bool: the ring is at least 1.5 level spacings in radius
+    # the grid points of each slice's connected part, CSR: member_idx[member_ptr[b]:member_ptr[b+1]]
+    member_ptr: np.ndarray  # (B+1,)
+    member_idx: np.ndarray  # (K,)
+
+    def take(self, which: np.ndarray) -> Cuts:
+        """The rows `which` (a boolean mask or indices, in that order), member lists included."""
+        which = np.flatnonzero(which) if np.asarray(which).dtype == bool else np.asarray(which, np.int64)
+        rows = {f.name: getattr(self, f.name)[which] for f in fields(self) if not f.name.startswith("member_")}
+        counts = np.diff(self.member_ptr)[which]
+        idx = self.member_idx[run_positions(self.member_ptr[which], counts)]
+        return Cuts(**rows, member_ptr=np.concatenate([[0], np.cumsum(counts)]), member_idx=idx)
+
+    @staticmethod
+    def join(parts: list[Cuts]) -> Cuts:
+        out = {f.name: np.concatenate([getattr(c, f.name) for c in parts]) for f in fields(Cuts)
+               if not f.name.startswith("member_")}
+        counts = np.concatenate([np.diff(c.member_ptr) for c in parts])
+        out["member_ptr"] = np.concatenate([[0], np.cumsum(counts)])
+        out["member_idx"] = np.concatenate([c.member_idx for c in parts])
+        return Cuts(**out)
 
 
 def _frame(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -129,6 +149,18 @@ def _connected_from_seed(pts: np.ndarray, mask: np.ndarray, link: float) -> np.n
     plane that cuts two legs gives two rings, and keeping only the ring connected to the
     seed subsumes the split without a per-shape min_D.
     """
+    # rows of similar member counts together: the (B, m, m) work pads to each group's widest
+    size = mask.sum(axis=1)
+    order = np.argsort(size, kind="stable")
+    reach = np.zeros(mask.shape, bool)
+    for lo in range(0, len(order), 64):
+        rows = order[lo : lo + 64]
+        m = int(size[rows].max())
+        reach[rows, :m] = _reach(pts[rows, :m], mask[rows, :m], link)
+    return reach
+
+
+def _reach(pts: np.ndarray, mask: np.ndarray, link: float) -> np.ndarray:
     # squared distances by the Gram identity: no (B, m, m, 3) temporary
     sq = np.einsum("bmc,bmc->bm", pts, pts)
     d2 = sq[:, :, None] + sq[:, None, :] - 2.0 * np.matmul(pts, pts.transpose(0, 2, 1))
@@ -194,8 +226,13 @@ def optimal_cuts(
     half = thickness / 2.0
     out: dict[str, list[np.ndarray]] = {f.name: [] for f in fields(Cuts)}
 
+    # seeds in order of their candidate count, so that a batch pads little
     ptr, idx = grid.radius(seeds, rho)
     counts = np.diff(ptr)
+    by_count = np.argsort(counts, kind="stable")
+    seeds, normals, counts = seeds[by_count], normals[by_count], counts[by_count]
+    idx = idx[run_positions(ptr[by_count], counts)]
+    ptr = np.concatenate([[0], np.cumsum(counts)])
     per_seed = (int(np.median(counts)) if len(counts) else 0) + 1
     batch = max(8, _BUDGET // max(per_seed * max(len(alphas), len(phis)), 1))
     for lo in range(0, len(seeds), batch):
@@ -217,13 +254,15 @@ def optimal_cuts(
         qn = np.zeros((hi - lo, width, 3), np.float32)
         qn[:, 0] = n
         qn[rows, cols] = grid_normals[sub_idx]
+        grid_idx = np.full((hi - lo, width), -1, np.int64)  # the seed's own column is no grid point
+        grid_idx[rows, cols] = sub_idx
         on_border = np.zeros((hi - lo, width), bool)
         on_border[rows, cols] = border[sub_idx]
         rim = np.einsum("bkc,bkc->bk", q, q) > (0.9 * rho) ** 2
 
         u, v = _frame(n)
-        planes1 = np.cos(alphas)[None, :, None] * u[:, None] + np.sin(alphas)[None, :, None] * v[:, None]
         feats = _features(q, qn, rim, on_border)
+        planes1 = np.cos(alphas)[None, :, None] * u[:, None] + np.sin(alphas)[None, :, None] * v[:, None]
         i1, clear1, small1 = _best_plane(q, qn, mask, feats, planes1.astype(np.float32), half)
         best1 = planes1[np.arange(hi - lo), np.maximum(i1, 0)]
         planes2 = np.cos(phis)[None, :, None] * best1[:, None] + np.sin(phis)[None, :, None] * n[:, None]
@@ -231,25 +270,26 @@ def optimal_cuts(
         m = planes2[np.arange(hi - lo), np.maximum(i2, 0)]
 
         # the winning slice, reduced to the part connected to the seed
-        d = np.einsum("bkc,bc->bk", q, m.astype(np.float32))
-        member = (np.abs(d) < half) & mask
+        member = (np.abs(np.einsum("bkc,bc->bk", q, m.astype(np.float32))) < half) & mask
         mwidth = int(member.sum(axis=1).max())
         order = np.argsort(~member, axis=1, kind="stable")[:, :mwidth]  # members first, seed first
         pts = np.take_along_axis(q, order[..., None], axis=1).astype(np.float64)
-        pmask = np.take_along_axis(member, order, axis=1)
-        conn = _connected_from_seed(pts, pmask, link)
+        conn = _connected_from_seed(pts, np.take_along_axis(member, order, axis=1), link)
+        gi = np.take_along_axis(grid_idx, order, axis=1)
+        in_grid = conn & (gi >= 0)
+        out["member_idx"].append(gi[in_grid])
+        out["member_ptr"].append(in_grid.sum(axis=1))
         w = conn.astype(np.float64)
         e1, e2 = _frame(m)
         centre_rel = _centre(pts, w, e1, e2)
         dist_c = np.linalg.norm(pts - centre_rel[:, None], axis=2)
         count = conn.sum(axis=1)
         radius = np.sum(dist_c * w, axis=1) / np.maximum(count, 1)
-        extent = np.max(np.where(conn, dist_c, 0.0), axis=1)
         reach = np.max(np.where(conn, np.linalg.norm(pts, axis=2), 0.0), axis=1)
         out["centre"].append(p + centre_rel)
         out["normal"].append(m)
         out["radius"].append(radius)
-        out["extent"].append(extent)
+        out["extent"].append(np.max(np.where(conn, dist_c, 0.0), axis=1))
         out["closed"].append((reach < 0.85 * rho) & ~(small1 | small2))
         # a ring of fewer than ~10 points (radius under 1.5 spacings) is not resolved
         resolved = (count >= MIN_MEMBERS) & (radius >= 1.5 * link / 2.0)
@@ -259,5 +299,8 @@ def optimal_cuts(
         out["resolved"].append(radius >= 1.5 * link / 2.0)
         out["members"].append(count)
     if not out["centre"]:
-        return Cuts(*(np.zeros((0, 3) if f.name in ("centre", "normal") else 0) for f in fields(Cuts)))
-    return Cuts(**{k: np.concatenate(v) for k, v in out.items()})
+        return Cuts(*(np.zeros((0, 3) if f.name in ("centre", "normal") else 1 if f.name == "member_ptr" else 0,
+                               np.int64 if f.name.startswith("member_") else float) for f in fields(Cuts)))
+    joined = {k: np.concatenate(v) for k, v in out.items()}
+    joined["member_ptr"] = np.concatenate([[0], np.cumsum(joined["member_ptr"])])
+    return Cuts(**joined).take(np.argsort(by_count))

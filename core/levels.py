@@ -25,6 +25,7 @@ class Level:
     border: np.ndarray  # (n,) bool, on an open border of the scan
     thin: np.ndarray  # (n,) bool, neighbours line up: the part is too thin for this level
     base: np.ndarray  # (n,) index of each representative among the level-0 representatives
+    owner: np.ndarray  # (n0,) the representative (index into this level) of each level-0 one
 
 
 def sample_spacing(points: np.ndarray, rng: np.random.Generator) -> float:
@@ -46,15 +47,17 @@ def build_levels(points: np.ndarray, max_points: int, neighbours: int, rng: np.r
     base_pts = points[reps]
     levels: list[Level] = []
     current = np.arange(len(reps))
+    owner = np.arange(len(reps))
     h = spacing
     while True:
         pts = base_pts[current]
         grid = Grid(pts, 2.0 * h)
         normals, border, thin = local_frames(grid, pts, neighbours)
-        levels.append(Level(h, pts, grid, normals, border, thin, current))
+        levels.append(Level(h, pts, grid, normals, border, thin, current, owner))
         if len(current) < 400:
             break
-        sub, _ = voxel_reps(pts, 2.0 * h)
+        sub, cell = voxel_reps(pts, 2.0 * h)
         current = current[sub]
+        owner = cell[owner]  # voxel v's representative is point v of the next level
         h *= 2.0
     return levels, voxel

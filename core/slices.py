@@ -8,7 +8,7 @@ level coarser with a ball twice as large.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -16,13 +16,13 @@ import numpy as np
 from .cutting import Cuts, optimal_cuts
 from .errors import SliceRigError
 from .levels import Level
-from .neighbours import Grid, csr_rows
+from .neighbours import Grid, csr_rows, run_positions
 from .params import SkeletonParams
 
 
 RING_SPACINGS = 4.0  # local radius / level spacing wanted for cutting
 _COARSE_POINTS = 1500  # the radius estimate starts on the coarsest level with this many points
-_SPARSE_SEEDS = 600  # ... from the seeds of the first level with at most this many
+_SPARSE_SEEDS = 600  # ... from the seeds of the level nearest this many (x4 steps: 300-1200)
 LINK = 2.0  # in-slab link distance, in level spacings
 _COMPANY = 4  # other slice centres a skeleton point needs within half its radius
 _ALIKE = 0.3  # ... with a radius within this share of its own
@@ -80,7 +80,7 @@ def _cut_with_retries(levels: list[Level], params: SkeletonParams, seeds: np.nda
                                 params.angle_step, LINK * lvl.spacing, check)
             ok = cuts.closed & cuts.valid
             if ok.any():
-                accepted.append((ids[ok], _take(cuts, ok), int(lv)))
+                accepted.append((ids[ok], cuts.take(ok), int(lv)))
             up = ~cuts.closed & (lv < len(levels) - 1)
             down = cuts.closed & ~cuts.resolved & (lv > 0) & ~went_up[ids]
             grow, finer = ids[up], ids[down]
@@ -100,7 +100,7 @@ def find_slices(levels: list[Level], params: SkeletonParams,
                 progress: Callable[[float, str], None], check: Callable[[], None]) -> Slices:
     # 1. the local radius, from sparse seeds cut coarse to fine
     coarse_lv = _coarsest_with(levels, _COARSE_POINTS)
-    sparse_lv = next((i for i, lv in enumerate(levels) if len(lv.points) <= _SPARSE_SEEDS), len(levels) - 1)
+    sparse_lv = int(np.argmin([abs(np.log(len(lv.points) / _SPARSE_SEEDS)) for lv in levels]))
     sparse = levels[sparse_lv]
     progress(0.05, "estimating local radius")
     start_lv = np.full(len(sparse.points), coarse_lv)
@@ -116,9 +116,9 @@ def find_slices(levels: list[Level], params: SkeletonParams,
     base = levels[0]
     if found:
         at = np.concatenate([sparse.points[i] for i, _, _ in found])
-        rad = np.concatenate([c.radius for _, c, _ in found])
+        sparse_cuts = Cuts.join([c for _, c, _ in found])
         nb, _ = Grid(at, 2.0 * sparse.spacing).knn(base.points, min(3, len(at)))
-        r0 = np.median(rad[nb], axis=1)
+        r0 = np.median(sparse_cuts.radius[nb], axis=1)
     else:
         r0 = np.full(len(base.points), levels[coarse_lv].spacing)
     # the coarse slices cannot see a part thinner than their spacing (a tail); there the
@@ -145,21 +145,18 @@ def find_slices(levels: list[Level], params: SkeletonParams,
     if not accepted:
         raise SliceRigError("No cross-section closed around any seed: the shape is not tubular at any scale "
                             "the points resolve. Check that the object is a scan of a body, limb or pipe.")
-    centre = np.concatenate([c.centre for _, c, _ in accepted])
-    normal = np.concatenate([c.normal for _, c, _ in accepted])
-    radius = np.concatenate([c.radius for _, c, _ in accepted])
-    extent = np.concatenate([c.extent for _, c, _ in accepted])
+    cuts = Cuts.join([c for _, c, _ in accepted])
     level_of = np.concatenate([np.full(len(i), lv) for i, _, lv in accepted])
     # a cross-section's farthest point is about one radius out (1.5 for an oval); far
     # more means the slice ran along the surface instead of across it
-    keep = _consensus(centre, radius) & (extent < 2.0 * radius)
-    centre, normal, radius, extent, level_of = (a[keep] for a in (centre, normal, radius, extent, level_of))
+    keep = _consensus(cuts.centre, cuts.radius) & (cuts.extent < 2.0 * cuts.radius)
+    cuts, level_of = cuts.take(keep), level_of[keep]
     half = np.array([levels[lv].spacing for lv in level_of])
     if params.thickness is not None:
         half = np.maximum(half, params.thickness / 2.0)
     progress(0.72, "collecting slice members")
-    ptr, idx = _members(base, centre, normal, extent, half, check)
-    return Slices(centre, normal, radius, level_of, ptr, idx)
+    ptr, idx = _members(levels, cuts, level_of, half, check)
+    return Slices(cuts.centre, cuts.normal, cuts.radius, level_of, ptr, idx)
 
 
 def _coarsest_with(levels: list[Level], count: int) -> int:
@@ -193,29 +190,38 @@ def _consensus(centre: np.ndarray, radius: np.ndarray) -> np.ndarray:
     return np.bincount(rows[alike], minlength=len(centre)) > _COMPANY
 
 
-def _take(c: Cuts, keep: np.ndarray) -> Cuts:
-    return Cuts(*(getattr(c, f.name)[keep] for f in fields(Cuts)))
+def _base_pairs(levels: list[Level], level_of: np.ndarray, cuts: Cuts, chunk: int = 200_000):
+    """(slice, level-0 point) pairs, in chunks: every level-0 point that each member of
+    a slice (a point of the level it was cut on) stands for."""
+    slice_rows = csr_rows(cuts.member_ptr)
+    for lv in np.unique(level_of):
+        owner = levels[lv].owner
+        cell_order = np.argsort(owner, kind="stable")  # level-0 points grouped by their owner
+        cell_ptr = np.concatenate([[0], np.cumsum(np.bincount(owner, minlength=len(levels[lv].points)))])
+        sel = np.flatnonzero(level_of[slice_rows] == lv)
+        for lo in range(0, len(sel), chunk):
+            part = sel[lo : lo + chunk]
+            m = cuts.member_idx[part]
+            counts = cell_ptr[m + 1] - cell_ptr[m]
+            yield np.repeat(slice_rows[part], counts), cell_order[run_positions(cell_ptr[m], counts)]
 
 
-def _members(base: Level, centre: np.ndarray, normal: np.ndarray, extent: np.ndarray,
-             half: np.ndarray, check: Callable[[], None]) -> tuple[np.ndarray, np.ndarray]:
-    """Level-0 points inside each slab (half-thickness `half`, radius 1.25 x the slice's
-    extent around its centre); every point in at least one slice (fallback: nearest centre)."""
-    order = np.argsort(extent)  # similar radii per batch keep the ball queries tight
-    chunk = 512
+def _members(levels: list[Level], cuts: Cuts, level_of: np.ndarray, half: np.ndarray,
+             check: Callable[[], None]) -> tuple[np.ndarray, np.ndarray]:
+    """Level-0 points of each slice: the level-0 points each of its members (on the level
+    it was cut on) stands for, within the slab (half-thickness `half`). Only the slice's
+    connected part counts, so two legs cut by one plane never share a slice. Every point
+    ends up in at least one slice (fallback: a slice of its nearest covered neighbour)."""
+    base = levels[0]
     rows_all, idx_all = [], []
-    for lo in range(0, len(order), chunk):
+    for s, pts in _base_pairs(levels, level_of, cuts):
         check()
-        ids = order[lo : lo + chunk]
-        reach = 1.25 * extent[ids] + base.spacing
-        p, i = base.grid.radius(centre[ids], reach)
-        r = csr_rows(p)
-        d = np.einsum("kc,kc->k", base.points[i] - centre[ids][r], normal[ids][r])
-        keep = np.abs(d) <= half[ids][r]
-        rows_all.append(ids[r[keep]])
-        idx_all.append(i[keep])
-    rows = np.concatenate(rows_all)
-    idx = np.concatenate(idx_all)
+        d = np.einsum("kc,kc->k", base.points[pts] - cuts.centre[s], cuts.normal[s])
+        keep = np.abs(d) <= half[s]
+        rows_all.append(s[keep])
+        idx_all.append(pts[keep])
+    rows = np.concatenate(rows_all) if rows_all else np.zeros(0, np.int64)
+    idx = np.concatenate(idx_all) if idx_all else np.zeros(0, np.int64)
     covered = np.zeros(len(base.points), bool)
     covered[idx] = True
     lost = np.flatnonzero(~covered)
@@ -231,5 +237,5 @@ def _members(base: Level, centre: np.ndarray, normal: np.ndarray, extent: np.nda
         idx = np.concatenate([idx, lost])
     order = np.lexsort((idx, rows))
     rows, idx = rows[order], idx[order]
-    ptr = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=len(centre)))])
+    ptr = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=len(cuts.centre)))])
     return ptr, idx
