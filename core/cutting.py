@@ -20,6 +20,7 @@ from .neighbours import Grid, csr_rows, run_positions
 MIN_MEMBERS = 8  # a slice with fewer points is a tangent-like sliver, not a cross-section
 GRAZING = 0.6  # mean |normal . plane normal| above which a slice grazes the surface
 ALIGNED = 0.75  # cosine between P's normal line and P -> centre for a true cross-section
+ON_RING = 0.5  # least |P -> centre| over the slice radius: P is on the ring, not inside it
 TOP = 4  # planes per sweep whose size is evaluated exactly
 _BUDGET = 1_500_000  # seeds x candidates x planes per batch: bounds temporary memory
 
@@ -83,8 +84,8 @@ def _features(q: np.ndarray, qn: np.ndarray, rim: np.ndarray, border: np.ndarray
     return f
 
 
-def _best_plane(q: np.ndarray, qn: np.ndarray, mask: np.ndarray, feats: np.ndarray, planes: np.ndarray,
-                half: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _best_plane(q: np.ndarray, qn: np.ndarray, n: np.ndarray, mask: np.ndarray, feats: np.ndarray,
+                planes: np.ndarray, half: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The smallest slice of each seed's sweep, by the paper's size: the mean distance
     from the slice centre to its points.
 
@@ -118,7 +119,9 @@ def _best_plane(q: np.ndarray, qn: np.ndarray, mask: np.ndarray, feats: np.ndarr
     # |cos| >= cos^2, so a mean cos^2 over GRAZING is grazing for sure
     may_cross = enough & (cos2 <= GRAZING)
     rim_cut, border_cut = sums[..., 5] > 0, sums[..., 6] > 0
-    candidate = may_cross & ~rim_cut & ~border_cut
+    # a cross-section through P has its centre straight inside, along P's normal line
+    inward = np.abs(np.einsum("bpc,bc->bp", centre, n)) > ALIGNED * np.sqrt(np.einsum("bpc,bpc->bp", centre, centre))
+    candidate = may_cross & ~rim_cut & ~border_cut & inward
     top = np.argpartition(np.where(candidate, rms, np.inf), TOP - 1, axis=1)[:, :TOP]  # (B,T)
     # exact size and facing of the TOP planes
     pt = planes[b, top]  # (B,T,3)
@@ -263,10 +266,10 @@ def optimal_cuts(
         u, v = _frame(n)
         feats = _features(q, qn, rim, on_border)
         planes1 = np.cos(alphas)[None, :, None] * u[:, None] + np.sin(alphas)[None, :, None] * v[:, None]
-        i1, clear1, small1 = _best_plane(q, qn, mask, feats, planes1.astype(np.float32), half)
+        i1, clear1, small1 = _best_plane(q, qn, n.astype(np.float32), mask, feats, planes1.astype(np.float32), half)
         best1 = planes1[np.arange(hi - lo), np.maximum(i1, 0)]
         planes2 = np.cos(phis)[None, :, None] * best1[:, None] + np.sin(phis)[None, :, None] * n[:, None]
-        i2, clear2, small2 = _best_plane(q, qn, mask, feats, planes2.astype(np.float32), half)
+        i2, clear2, small2 = _best_plane(q, qn, n.astype(np.float32), mask, feats, planes2.astype(np.float32), half)
         m = planes2[np.arange(hi - lo), np.maximum(i2, 0)]
 
         # the winning slice, reduced to the part connected to the seed
@@ -295,6 +298,9 @@ def optimal_cuts(
         resolved = (count >= MIN_MEMBERS) & (radius >= 1.5 * link / 2.0)
         # a cross-section through P has its centre straight inside, along P's normal line
         inward = np.abs(np.einsum("bc,bc->b", centre_rel, n)) > ALIGNED * np.linalg.norm(centre_rel, axis=1)
+        # ... and P lies on its ring: an arc cut off by a sparse patch (no ring closes
+        # through it) has its centroid next to P
+        inward &= np.linalg.norm(centre_rel, axis=1) >= ON_RING * radius
         out["valid"].append(resolved & inward & clear1 & clear2)
         out["resolved"].append(radius >= 1.5 * link / 2.0)
         out["members"].append(count)

@@ -18,9 +18,10 @@ class SkeletonParams:
     neighbours: int = 16
     # radius of the search ball around a seed, in local radii (must hold a whole ring)
     ball: float = 3.5
-    # seed and evaluation spacing: each part is cut on the finest pyramid level whose
-    # sample spacing is at least seed_spacing / 2 local radii (smaller: finer, slower)
-    seed_spacing: float = 0.5
+    # distance between seeds, in local radii: the seeds are the points of the finest
+    # pyramid level this sparse (smaller: more seeds, slower; planes are evaluated on the
+    # finer level that fits the local radius either way)
+    seed_spacing: float = 0.35
     # twigs shorter than this many junction radii are noise and get pruned
     prune: float = 1.6
     # junctions closer than this many local radii are one joint

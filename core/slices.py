@@ -20,10 +20,11 @@ from .neighbours import Grid, csr_rows, run_positions
 from .params import SkeletonParams
 
 
-RING_SPACINGS = 4.0  # local radius / level spacing wanted for cutting
+RING_SPACINGS = 4.0 * 2**0.5  # local radius / level spacing wanted for cutting
 _COARSE_POINTS = 1500  # the radius estimate starts on the coarsest level with this many points
 _SPARSE_SEEDS = 600  # ... from the seeds of the level nearest this many (x4 steps: 300-1200)
 LINK = 2.0  # in-slab link distance, in level spacings
+_WIDEST_BALL = 24.0  # the radius estimate grows a ball up to this many spacings before going coarser
 _COMPANY = 4  # other slice centres a skeleton point needs within half its radius
 _ALIKE = 0.3  # ... with a radius within this share of its own
 
@@ -49,10 +50,12 @@ def _level_for(radius: np.ndarray, levels: list[Level]) -> np.ndarray:
 
 def _cut_with_retries(levels: list[Level], params: SkeletonParams, seeds: np.ndarray, normals: np.ndarray,
                       level: np.ndarray, radius: np.ndarray, on_done: Callable[[int], None],
-                      check: Callable[[], None]) -> list[tuple[np.ndarray, Cuts, int]]:
-    """Cut every seed at its level; retry a slice that reaches the rim of its ball one
-    level coarser with twice the ball, and a ring too small for its level's spacing one
-    level finer. Returns (seed ids, cuts, level) groups of accepted slices."""
+                      check: Callable[[], None], grow_in_place: bool = False) -> list[tuple[np.ndarray, Cuts, int]]:
+    """Cut every seed at its level; retry a slice that reaches the rim of its ball once,
+    one level coarser with twice the ball (`grow_in_place`: on the same level while the
+    ball is at most _WIDEST_BALL spacings, and as often as it takes), and a ring too small
+    for its level's spacing one level finer. Returns (seed ids, cuts, level) groups of
+    accepted slices."""
     level, radius = level.copy(), radius.copy()
     went_up = np.zeros(len(seeds), bool)  # a seed moves one way only: no ping-pong
     accepted = []
@@ -81,11 +84,13 @@ def _cut_with_retries(levels: list[Level], params: SkeletonParams, seeds: np.nda
             ok = cuts.closed & cuts.valid
             if ok.any():
                 accepted.append((ids[ok], cuts.take(ok), int(lv)))
-            up = ~cuts.closed & (lv < len(levels) - 1)
+            up = ~cuts.closed & (lv < len(levels) - 1) & (grow_in_place | ~went_up[ids])
             down = cuts.closed & ~cuts.resolved & (lv > 0) & ~went_up[ids]
             grow, finer = ids[up], ids[down]
             radius[grow] = np.maximum(radius[grow], rho / params.ball) * 2.0
             level[grow] = np.maximum(lv + 1, _level_for(radius[grow], levels))
+            if grow_in_place:
+                level[grow] = np.where(2.0 * rho <= _WIDEST_BALL * lvl.spacing, lv, level[grow])
             went_up[grow] = True
             # the unresolved ring's own radius says how fine to go
             radius[finer] = cuts.radius[down]
@@ -110,30 +115,32 @@ def find_slices(levels: list[Level], params: SkeletonParams,
     for start in (6.0, 9.0, 13.5):
         start_r = np.full(len(sparse.points), start * levels[coarse_lv].spacing / params.ball)
         found = _cut_with_retries(levels, params, sparse.points, sparse.normals, start_lv, start_r,
-                                  lambda n: None, check)
+                                  lambda n: None, check, grow_in_place=True)
         if found:
             break
-    base = levels[0]
+    # radii on the coarse level's points, then every level-0 point takes its coarse owner's
+    coarse = levels[coarse_lv]
     if found:
         at = np.concatenate([sparse.points[i] for i, _, _ in found])
-        sparse_cuts = Cuts.join([c for _, c, _ in found])
-        nb, _ = Grid(at, 2.0 * sparse.spacing).knn(base.points, min(3, len(at)))
-        r0 = np.median(sparse_cuts.radius[nb], axis=1)
+        rad = np.concatenate([c.radius for _, c, _ in found])
+        nb, _ = Grid(at, 2.0 * sparse.spacing).knn(coarse.points, min(3, len(at)))
+        r_coarse = np.median(rad[nb], axis=1)
     else:
-        r0 = np.full(len(base.points), levels[coarse_lv].spacing)
+        r_coarse = np.full(len(coarse.points), coarse.spacing)
     # the coarse slices cannot see a part thinner than their spacing (a tail); there the
     # neighbourhood is a line, and its spread across gives the radius instead
-    coarse = levels[coarse_lv]
-    thin_r = _line_radius(coarse)
-    nearest = Grid(coarse.points, 2.0 * coarse.spacing).knn(base.points, 1)[0][:, 0]
-    r0 = np.minimum(r0, thin_r[nearest])
-    want = _level_for(r0 * params.seed_spacing / SkeletonParams.seed_spacing, levels)
+    r0 = np.minimum(r_coarse, _line_radius(coarse))[coarse.owner]
+    want = _level_for(r0, levels)
 
-    # 2. seeds: the points of each level where that level fits the local radius
-    picks = [want[lv.base] == i for i, lv in enumerate(levels)]
+    # 2. seeds: the points of the finest level at least seed_spacing radii apart (and no
+    # finer than the level their planes are evaluated on, the one that fits the radius)
+    h0 = levels[0].spacing
+    seed_level = np.ceil(np.log2(np.maximum(r0 * params.seed_spacing, 1e-300) / h0))
+    seed_level = np.clip(np.maximum(seed_level, want), 0, len(levels) - 1).astype(np.int64)
+    picks = [seed_level[lv.base] == i for i, lv in enumerate(levels)]
     seeds = np.concatenate([lv.points[p] for lv, p in zip(levels, picks)])
     seed_n = np.concatenate([lv.normals[p] for lv, p in zip(levels, picks)])
-    seed_lv = np.concatenate([np.full(int(p.sum()), i) for i, p in enumerate(picks)])
+    seed_lv = np.concatenate([want[lv.base[p]] for lv, p in zip(levels, picks)])
     seed_r = np.concatenate([r0[lv.base[p]] for lv, p in zip(levels, picks)])
     done = [0]
 
