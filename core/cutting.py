@@ -121,7 +121,11 @@ def _best_plane(q: np.ndarray, qn: np.ndarray, n: np.ndarray, mask: np.ndarray, 
     rim_cut, border_cut = sums[..., 5] > 0, sums[..., 6] > 0
     # a cross-section through P has its centre straight inside, along P's normal line
     inward = np.abs(np.einsum("bpc,bc->bp", centre, n)) > ALIGNED * np.sqrt(np.einsum("bpc,bpc->bp", centre, centre))
-    candidate = may_cross & ~rim_cut & ~border_cut & inward
+    candidate = may_cross & ~rim_cut & inward
+    # where every plane runs into the scan's border (a hole across the ring), the cut-short
+    # rings compete among themselves: the circle fit still finds their centre
+    whole = candidate & ~border_cut
+    candidate = np.where(whole.any(axis=1, keepdims=True), whole, candidate)
     top = np.argpartition(np.where(candidate, rms, np.inf), TOP - 1, axis=1)[:, :TOP]  # (B,T)
     # exact size and facing of the TOP planes
     pt = planes[b, top]  # (B,T,3)
@@ -202,7 +206,7 @@ def _centre(pts: np.ndarray, w: np.ndarray, e1: np.ndarray, e2: np.ndarray) -> n
     fitted += np.einsum("bc,bc->b", centroid, normal)[:, None] * normal
     spread = np.einsum("bk,bk->b", w, np.linalg.norm(pts - centroid[:, None], axis=2)) / count
     sane = ok & np.all(np.isfinite(fitted), axis=1)
-    sane &= np.linalg.norm(fitted - centroid, axis=1) < 0.75 * spread
+    sane &= np.linalg.norm(fitted - centroid, axis=1) < 1.0 * spread
     return np.where(sane[:, None], fitted, centroid)
 
 

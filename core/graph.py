@@ -104,6 +104,33 @@ def _near_pairs(pos: np.ndarray, rad: np.ndarray) -> np.ndarray:
     return np.stack([a[ok], idx[ok]], axis=1).astype(np.int64).reshape(-1, 2)
 
 
+def _end_bridges(pos: np.ndarray, rad: np.ndarray, edges: np.ndarray, reach: float = 4.0) -> np.ndarray:
+    """Pairs (end, node of another part) where a chain's end, carried on along its own
+    direction, meets another part within `reach` of its radii: the chain stopped at a
+    gap in the scan (a hole at the fork of a Y) and the part beyond is its continuation."""
+    adj = _adjacency(len(pos), edges)
+    part = np.full(len(pos), -1)
+    for k, nodes in enumerate(connected_parts(adj)):
+        part[nodes] = k
+    if part.max() < 1:
+        return np.zeros((0, 2), np.int64)
+    grid = Grid(pos, float(np.median(rad)))
+    out = []
+    for a in np.flatnonzero([len(s) == 1 for s in adj]):
+        path = _walk(adj, int(a), next(iter(adj[a])))
+        back = pos[path[min(3, len(path) - 1)]]
+        t = pos[a] - back
+        if np.linalg.norm(t) < 1e-12:
+            continue
+        t /= np.linalg.norm(t)
+        idx = grid.radius(pos[a][None], reach * rad[a])[1]
+        idx = idx[part[idx] != part[a]]
+        d = pos[idx] - pos[a]
+        ahead = d @ t > 0.7 * np.linalg.norm(d, axis=1)
+        out += [(int(a), int(b)) for b in idx[ahead]]
+    return np.array(out, np.int64).reshape(-1, 2)
+
+
 def _adjacency(n: int, edges: np.ndarray) -> list[set[int]]:
     adj: list[set[int]] = [set() for _ in range(n)]
     for a, b in edges.tolist():
@@ -354,8 +381,9 @@ def build_tree(slice_centre: np.ndarray, slice_radius: np.ndarray, slice_level: 
     cand = cand[length <= 2.0 * np.maximum(rad[cand[:, 0]], rad[cand[:, 1]])]
     mst = minimum_spanning_forest(pos, cand)
     # a part whose slices never overlap its neighbour's (the root of a thin tail, where
-    # no seed closed) would be a tree of its own: bridge the gap where it is short
-    near = _near_pairs(pos, rad)
+    # no seed closed; a hole in the scan) would be a tree of its own: bridge the gap where
+    # it is short, or where a chain's end points at the part beyond
+    near = np.vstack([_near_pairs(pos, rad), _end_bridges(pos, rad, mst)])
     mst = minimum_spanning_forest(pos, np.vstack([mst, near]), keep_first=len(mst))
     adj = _adjacency(len(pos), mst)
     prune_twigs(pos, rad, adj, prune)
