@@ -21,6 +21,7 @@ MIN_MEMBERS = 8  # a slice with fewer points is a tangent-like sliver, not a cro
 GRAZING = 0.6  # mean |normal . plane normal| above which a slice grazes the surface
 ALIGNED = 0.75  # cosine between P's normal line and P -> centre for a true cross-section
 ON_RING = 0.5  # least |P -> centre| over the slice radius: P is on the ring, not inside it
+SECOND_GAP = 60.0  # degrees: a ring has at most one gap wider than this around its centre
 TOP = 4  # planes per sweep whose size is evaluated exactly
 _BUDGET = 1_500_000  # seeds x candidates x planes per batch: bounds temporary memory
 
@@ -183,6 +184,22 @@ def _reach(pts: np.ndarray, mask: np.ndarray, link: float) -> np.ndarray:
     return reach
 
 
+def _second_gap(rel: np.ndarray, member: np.ndarray, e1: np.ndarray, e2: np.ndarray) -> np.ndarray:
+    """The second-widest angular gap (radians) between the members around the centre."""
+    ang = np.arctan2(np.einsum("bkc,bc->bk", rel, e2), np.einsum("bkc,bc->bk", rel, e1))
+    ang = np.sort(np.where(member, ang, np.inf), axis=1)
+    count = member.sum(axis=1)
+    with np.errstate(invalid="ignore"):  # inf - inf past the last member
+        gaps = np.diff(ang, axis=1)
+    gaps[~np.isfinite(gaps)] = 0.0
+    # the gap across +-pi, from the last member back to the first
+    last = np.take_along_axis(ang, np.maximum(count - 1, 0)[:, None], axis=1)[:, 0]
+    wrap = ang[:, 0] + 2.0 * np.pi - last
+    gaps = np.concatenate([gaps, wrap[:, None]], axis=1)
+    gaps.sort(axis=1)
+    return np.where(count >= 3, gaps[:, -2], np.pi)
+
+
 def _centre(pts: np.ndarray, w: np.ndarray, e1: np.ndarray, e2: np.ndarray) -> np.ndarray:
     """Slice centre robust to a missing arc: a least-squares circle in the plane, falling
     back to the centroid where the fit is ill-posed (too few points, a straight arc)."""
@@ -305,6 +322,9 @@ def optimal_cuts(
         # ... and P lies on its ring: an arc cut off by a sparse patch (no ring closes
         # through it) has its centroid next to P
         inward &= np.linalg.norm(centre_rel, axis=1) >= ON_RING * radius
+        # ... and the ring goes round its centre, with at most one wide gap (a hole): two
+        # parts joined by a coarse level's link (two legs) leave two
+        inward &= _second_gap(pts - centre_rel[:, None], conn, e1, e2) <= np.radians(SECOND_GAP)
         out["valid"].append(resolved & inward & clear1 & clear2)
         out["resolved"].append(radius >= 1.5 * link / 2.0)
         out["members"].append(count)

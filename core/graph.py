@@ -73,10 +73,12 @@ def shared_point_edges(node_of_slice: np.ndarray, member_ptr: np.ndarray, member
 # ----------------------------------------------------------------------------- tree
 
 
-def minimum_spanning_forest(pos: np.ndarray, edges: np.ndarray, keep_first: int = 0) -> np.ndarray:
-    """Kruskal over the candidate edges, Euclidean weights: one tree per connected part.
-    The first `keep_first` edges (a forest already) are taken before any other."""
-    w = np.linalg.norm(pos[edges[:, 0]] - pos[edges[:, 1]], axis=1)
+def minimum_spanning_forest(pos: np.ndarray, edges: np.ndarray, keep_first: int = 0,
+                            weight: np.ndarray | None = None) -> np.ndarray:
+    """Kruskal over the candidate edges (weights: Euclidean lengths unless given): one tree
+    per connected part. The first `keep_first` edges (a forest already) are taken before
+    any other."""
+    w = np.linalg.norm(pos[edges[:, 0]] - pos[edges[:, 1]], axis=1) if weight is None else weight.astype(float)
     w[:keep_first] = -1.0
     parent = list(range(len(pos)))
 
@@ -157,8 +159,11 @@ def _length(pos: np.ndarray, path: list[int]) -> float:
 
 
 def prune_twigs(pos: np.ndarray, rad: np.ndarray, adj: list[set[int]], factor: float) -> None:
-    """Remove end chains shorter than `factor` radii of the junction they hang from, the
-    shortest first, until none is left."""
+    """Remove end chains shorter than `factor` radii of the junction they hang from, and
+    end chains that only double another chain (every node of theirs within half a radius
+    of a node of the rest: two rows of slice centres along one thin tube), the shortest
+    first, until none is left."""
+    grid = Grid(pos, max(float(np.median(rad)), 1e-12))
     while True:
         twigs = []
         for leaf in range(len(adj)):
@@ -169,7 +174,7 @@ def prune_twigs(pos: np.ndarray, rad: np.ndarray, adj: list[set[int]], factor: f
             if len(adj[joint]) < 3:
                 continue  # a whole chain, not a twig
             length = _length(pos, path)
-            if length < factor * rad[joint]:
+            if length < factor * rad[joint] or _doubles(pos, rad, adj, path, grid):
                 twigs.append((length, path))
         if not twigs:
             return
@@ -183,6 +188,17 @@ def prune_twigs(pos: np.ndarray, rad: np.ndarray, adj: list[set[int]], factor: f
                 adj[a].discard(b)
                 adj[b].discard(a)
             removed.update(path[:-1])
+
+
+def _doubles(pos: np.ndarray, rad: np.ndarray, adj: list[set[int]], path: list[int], grid: Grid) -> bool:
+    """Whether every node of the twig `path` (its junction excluded) has a node of the
+    rest of the tree within half its radius."""
+    own = set(path)
+    ptr, idx = grid.radius(pos[path[:-1]], 0.5 * rad[path[:-1]])
+    for k in range(len(path) - 1):
+        if not any(j not in own and adj[j] for j in idx[ptr[k] : ptr[k + 1]].tolist()):
+            return False
+    return True
 
 
 def connected_parts(adj) -> list[list[int]]:
@@ -370,11 +386,31 @@ def _tip(points: np.ndarray, tip: np.ndarray, inner: np.ndarray, r: float) -> np
     return tip + max(reach, 0.0) * d
 
 
-def build_tree(slice_centre: np.ndarray, slice_radius: np.ndarray, slice_level: np.ndarray,
-               spacing: np.ndarray, member_ptr: np.ndarray, member_idx: np.ndarray,
+def node_axes(slice_normal: np.ndarray, node_of: np.ndarray, count: int) -> np.ndarray:
+    """Each node's axis: the principal direction of its slices' (unsigned) plane normals."""
+    outer = np.zeros((count, 3, 3))
+    np.add.at(outer, node_of, slice_normal[:, :, None] * slice_normal[:, None, :])
+    return np.linalg.eigh(outer)[1][:, :, -1]
+
+
+def _bridge_cost(pos: np.ndarray, axis: np.ndarray, pairs: np.ndarray) -> np.ndarray:
+    """Length of each bridge over how well it runs along the axis of one of its nodes: a
+    part continuing across a gap is cheap, two parts side by side (two legs, two feet)
+    are dear, so a gap is bridged along its own tube when it can be."""
+    d = pos[pairs[:, 1]] - pos[pairs[:, 0]]
+    length = np.linalg.norm(d, axis=1)
+    d /= np.maximum(length[:, None], 1e-12)
+    a = np.abs(np.einsum("ij,ij->i", d, axis[pairs[:, 0]]))
+    b = np.abs(np.einsum("ij,ij->i", d, axis[pairs[:, 1]]))
+    return length / np.maximum(np.maximum(a, b), 0.05)
+
+
+def build_tree(slice_centre: np.ndarray, slice_normal: np.ndarray, slice_radius: np.ndarray,
+               slice_level: np.ndarray, spacing: np.ndarray, member_ptr: np.ndarray, member_idx: np.ndarray,
                points: np.ndarray, prune: float, merge: float, smooth: int) -> Tree:
     """The whole graph stage. `points` are the level-0 representatives the members index."""
     pos, rad, node_of = cluster_centres(slice_centre, slice_radius, slice_level, spacing)
+    axis = node_axes(slice_normal, node_of, len(pos))
     cand = shared_point_edges(node_of, member_ptr, member_idx)
     # neighbours along a tube are about half a radius apart: a long edge jumps a gap
     length = np.linalg.norm(pos[cand[:, 0]] - pos[cand[:, 1]], axis=1)
@@ -384,7 +420,9 @@ def build_tree(slice_centre: np.ndarray, slice_radius: np.ndarray, slice_level: 
     # no seed closed; a hole in the scan) would be a tree of its own: bridge the gap where
     # it is short, or where a chain's end points at the part beyond
     near = np.vstack([_near_pairs(pos, rad), _end_bridges(pos, rad, mst)])
-    mst = minimum_spanning_forest(pos, np.vstack([mst, near]), keep_first=len(mst))
+    both = np.vstack([mst, near])
+    cost = np.concatenate([np.zeros(len(mst)), _bridge_cost(pos, axis, near)])
+    mst = minimum_spanning_forest(pos, both, keep_first=len(mst), weight=cost)
     adj = _adjacency(len(pos), mst)
     prune_twigs(pos, rad, adj, prune)
     collapse_junctions(pos, rad, adj, merge)

@@ -17,7 +17,7 @@ class SkeletonParams:
     # neighbours for normals and border detection
     neighbours: int = 16
     # radius of the search ball around a seed, in local radii (must hold a whole ring)
-    ball: float = 3.5
+    ball: float = 2.8
     # distance between seeds, in local radii: the seeds are the points of the finest
     # pyramid level this sparse (smaller: more seeds, slower; planes are evaluated on the
     # finer level that fits the local radius either way)

@@ -118,7 +118,7 @@ def extract_skeleton(points: np.ndarray, normals: np.ndarray | None = None,
 
     report(0.8, "building the skeleton tree")
     check()
-    tree = build_tree(slices.centre, slices.radius, slices.level, spacing, slices.member_ptr,
+    tree = build_tree(slices.centre, slices.normal, slices.radius, slices.level, spacing, slices.member_ptr,
                       slices.member_idx, levels[0].points, params.prune, params.merge, params.smooth)
 
     # every slice belongs to the nearest node of the final tree
