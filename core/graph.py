@@ -108,28 +108,32 @@ def _near_pairs(pos: np.ndarray, rad: np.ndarray) -> np.ndarray:
 
 def _end_bridges(pos: np.ndarray, rad: np.ndarray, edges: np.ndarray, reach: float = 4.0) -> np.ndarray:
     """Pairs (end, node of another part) where a chain's end, carried on along its own
-    direction, meets another part within `reach` of its radii: the chain stopped at a
-    gap in the scan (a hole at the fork of a Y) and the part beyond is its continuation."""
+    direction, meets another part within `reach` of its radii, or twice that when it
+    meets an end that points back at it: the chain stopped at a gap in the scan (a hole
+    at the fork of a Y, a thin tail's sparse stretch) and the part beyond continues it."""
     adj = _adjacency(len(pos), edges)
     part = np.full(len(pos), -1)
     for k, nodes in enumerate(connected_parts(adj)):
         part[nodes] = k
     if part.max() < 1:
         return np.zeros((0, 2), np.int64)
+    ends = np.flatnonzero([len(s) == 1 for s in adj])
+    out_dir = np.zeros((len(pos), 3))  # each end's outward direction
+    for a in ends:
+        path = _walk(adj, int(a), next(iter(adj[a])))
+        t = pos[a] - pos[path[min(3, len(path) - 1)]]
+        out_dir[a] = t / max(float(np.linalg.norm(t)), 1e-12)
     grid = Grid(pos, float(np.median(rad)))
     out = []
-    for a in np.flatnonzero([len(s) == 1 for s in adj]):
-        path = _walk(adj, int(a), next(iter(adj[a])))
-        back = pos[path[min(3, len(path) - 1)]]
-        t = pos[a] - back
-        if np.linalg.norm(t) < 1e-12:
-            continue
-        t /= np.linalg.norm(t)
-        idx = grid.radius(pos[a][None], reach * rad[a])[1]
+    for a in ends:
+        idx = grid.radius(pos[a][None], 2.0 * reach * rad[a])[1]
         idx = idx[part[idx] != part[a]]
         d = pos[idx] - pos[a]
-        ahead = d @ t > 0.7 * np.linalg.norm(d, axis=1)
-        out += [(int(a), int(b)) for b in idx[ahead]]
+        dist = np.linalg.norm(d, axis=1)
+        ahead = d @ out_dir[a] > 0.7 * dist
+        facing = -np.einsum("ij,ij->i", d, out_dir[idx]) > 0.5 * dist
+        ok = ahead & ((dist <= reach * rad[a]) | facing)
+        out += [(int(a), int(b)) for b in idx[ok]]
     return np.array(out, np.int64).reshape(-1, 2)
 
 
