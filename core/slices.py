@@ -1,9 +1,11 @@
 """Seeds, their optimal slices at the scale that fits them, and the points of each slice.
 
-The local radius is estimated first, coarse to fine: the coarsest level is sliced with
-balls grown until every slice closes; that radius field sends every region to the level
-whose spacing fits it. A slice that still reaches the rim of its ball is retried one
-level coarser with a ball twice as large.
+The local radius is estimated first: sparse seeds are cut on a coarse level with balls
+grown (in place, then coarser) until their slices close. That radius field sends every
+region to the level whose spacing fits it for evaluating planes, and takes its seeds
+from a sparser level. A slice that still reaches the rim of its ball is retried once,
+one level coarser with a ball twice as large. A slice's points are its connected part
+on its level, expanded to the level-0 points each of them stands for.
 """
 
 from __future__ import annotations
@@ -41,8 +43,8 @@ class Slices:
 
 
 def _level_for(radius: np.ndarray, levels: list[Level]) -> np.ndarray:
-    """The finest level whose spacing is at least a quarter of the radius (a ring of some
-    12 to 25 points)."""
+    """The finest level whose spacing is at least radius / RING_SPACINGS (a ring of some
+    18 to 36 points)."""
     h0 = levels[0].spacing
     lv = np.ceil(np.log2(np.maximum(radius, 1e-300) / (RING_SPACINGS * h0)))
     return np.clip(lv, 0, len(levels) - 1).astype(np.int64)

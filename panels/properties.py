@@ -34,8 +34,8 @@ def _advanced(defaults: SkeletonParams) -> dict:
             name="Search Ball", description="Radius of the neighbourhood each cutting plane looks at, "
             "in local radii; larger holds wider cross-sections but is slower", default=d, min=2.2, max=12.0),
         "seed_spacing": lambda d: FloatProperty(
-            name="Seed Spacing", description="Each part is cut on the finest sampling whose spacing is at least "
-            "half this many local radii; smaller is finer and slower", default=d, min=0.1, max=3.0),
+            name="Seed Spacing", description="Distance between the points whose cutting planes are searched, "
+            "in local radii; smaller is denser and slower", default=d, min=0.1, max=3.0),
         "prune": lambda d: FloatProperty(
             name="Prune Twigs", description="Side branches shorter than this many junction radii are noise and removed",
             default=d, min=0.0, soft_max=10.0),
