@@ -21,6 +21,7 @@ MIN_MEMBERS = 8  # a slice with fewer points is a tangent-like sliver, not a cro
 GRAZING = 0.6  # mean |normal . plane normal| above which a slice grazes the surface
 ALIGNED = 0.75  # cosine between P's normal line and P -> centre for a true cross-section
 ON_RING = 0.5  # least |P -> centre| over the slice radius: P is on the ring, not inside it
+ROUND = (0.5, 1.6)  # a ring's 5th / 95th percentile distance from its centre, in slice radii
 SECOND_GAP = 60.0  # degrees: a ring has at most one gap wider than this around its centre
 TOP = 4  # planes per sweep whose size is evaluated exactly
 _BUDGET = 1_500_000  # seeds x candidates x planes per batch: bounds temporary memory
@@ -184,6 +185,15 @@ def _reach(pts: np.ndarray, mask: np.ndarray, link: float) -> np.ndarray:
     return reach
 
 
+def _spread(dist: np.ndarray, member: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The 5th and 95th percentile of each row's member distances."""
+    d = np.sort(np.where(member, dist, np.inf), axis=1)
+    count = member.sum(axis=1)
+    lo = np.take_along_axis(d, (0.05 * np.maximum(count - 1, 0)).astype(np.int64)[:, None], axis=1)[:, 0]
+    hi = np.take_along_axis(d, (0.95 * np.maximum(count - 1, 0)).astype(np.int64)[:, None], axis=1)[:, 0]
+    return lo, hi
+
+
 def _second_gap(rel: np.ndarray, member: np.ndarray, e1: np.ndarray, e2: np.ndarray) -> np.ndarray:
     """The second-widest angular gap (radians) between the members around the centre."""
     ang = np.arctan2(np.einsum("bkc,bc->bk", rel, e2), np.einsum("bkc,bc->bk", rel, e1))
@@ -325,6 +335,11 @@ def optimal_cuts(
         # ... and the ring goes round its centre, with at most one wide gap (a hole): two
         # parts joined by a coarse level's link (two legs) leave two
         inward &= _second_gap(pts - centre_rel[:, None], conn, e1, e2) <= np.radians(SECOND_GAP)
+        # ... and it is round enough: a ring's points all lie about one radius out (an
+        # oval's from half to one and a half); a slab along the surface (two strips, the
+        # centre between them) has points near its centre and far beyond
+        near_c, far_c = _spread(dist_c, conn)
+        inward &= (near_c >= ROUND[0] * radius) & (far_c <= ROUND[1] * radius)
         out["valid"].append(resolved & inward & clear1 & clear2)
         out["resolved"].append(radius >= 1.5 * link / 2.0)
         out["members"].append(count)

@@ -32,7 +32,8 @@ from .errors import SliceRigError
 INFLUENCES = 4  # per point; what glTF and game engines accept
 BLEND = 0.4  # half-width of the blend across a joint, in the point's mean slice radius
 VOTE = 1.2  # a slice nominates every bone within this many of its radii of the nearest one
-MIN_WEIGHT = 1e-3  # smaller shares are dropped: they only clutter the vertex groups
+MIN_WEIGHT = 0.03  # smaller shares are dropped (as Clean Vertex Group Weights would): they only
+# clutter the vertex groups, and a stray share from a slice across two legs would drag a point
 _CHUNK = 1 << 22  # elements of the largest temporary (rows x bones)
 
 

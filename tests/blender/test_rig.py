@@ -249,13 +249,7 @@ def _limb_root(arm, lowest: bool) -> str:
     return leaf.name
 
 
-@pytest.mark.parametrize("lowest", [
-    pytest.param(False, id="spine"),
-    pytest.param(True, id="leg", marks=pytest.mark.xfail(strict=True, reason=(
-        "known defect (issue 3 note): the leg's first bone runs inside the torso from the spine junction "
-        "to the leg's top; the torso's belly 0.1 behind the leg's root is as far from that bone's axis as "
-        "from the spine's, so it gets ~45% leg weight and is off rigid by ~80% r when the leg bends"))),
-])
+@pytest.mark.parametrize("lowest", [False, True], ids=["spine", "leg"])
 def test_the_four_legged_animal_bends_at_a_joint(quadruped_blend, lowest):
     slice_rig.register()
     try:
