@@ -36,7 +36,7 @@ class Cuts:
     radius: np.ndarray  # (B,) mean distance from the centre to the slice's points
     extent: np.ndarray  # (B,) largest distance from the centre to a slice point
     closed: np.ndarray  # (B,) bool: the slice lies well inside the search ball
-    valid: np.ndarray  # (B,) bool: enough points for a cross-section, not cut by a border
+    valid: np.ndarray  # (B,) bool: a round, resolved ring through the seed (see optimal_cuts)
     members: np.ndarray  # (B,) points in the slice
     resolved: np.ndarray  # (B,) bool: the ring is at least 1.5 level spacings in radius
     # the grid points of each slice's connected part, CSR: member_idx[member_ptr[b]:member_ptr[b+1]]
@@ -95,7 +95,9 @@ def _best_plane(q: np.ndarray, qn: np.ndarray, n: np.ndarray, mask: np.ndarray, 
     point (the open border of the scan) is truncated: cut short, it looks smaller than
     any true cross-section, which is what produces the paper's noise at open tube ends.
     A slice whose members' normals face the plane normal (mean |cos| > GRAZING) runs
-    along the surface, not across it. Neither can win.
+    along the surface, not across it, and one whose centroid is off P's normal line is no
+    cross-section through P. None of these can win, except that where every plane runs
+    into the scan's border (a hole across the ring) the cut-short rings compete.
 
     Two stages, so that no (seed, plane, point) array is touched more than a few times:
     one matrix product gives every plane's count, centroid, RMS radius, rim and border

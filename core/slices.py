@@ -219,7 +219,7 @@ def _members(levels: list[Level], cuts: Cuts, level_of: np.ndarray, half: np.nda
              check: Callable[[], None]) -> tuple[np.ndarray, np.ndarray]:
     """Level-0 points of each slice: the level-0 points each of its members (on the level
     it was cut on) stands for, within the slab (half-thickness `half`). Only the slice's
-    connected part counts, so two legs cut by one plane never share a slice. Every point
+    connected part counts, so a plane through two legs gives each leg its own slice. Every point
     ends up in at least one slice (fallback: a slice of its nearest covered neighbour)."""
     base = levels[0]
     rows_all, idx_all = [], []
