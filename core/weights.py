@@ -7,7 +7,9 @@ Two steps, both vectorised over all points:
    centre (every bone within VOTE slice radii of the nearest one, smoothly less); a
    point sums the votes of the slices it belongs to, and its (up to 4) best-voted bones
    are its candidates. Because a slice is the connected cross-section through its seed,
-   a point of one leg never gets the bone of the leg beside it, however close in space.
+   a point of one leg gets the bone of the leg beside it only through a stray slice
+   across both (a torso ring running into both legs' tops); such small shares fall
+   under MIN_WEIGHT and are dropped.
 2. The point's own place sets the shares: full weight for the candidate it lies
    alongside, falling linearly to zero `blend` of its slice radius past that bone's end
    (`_blend_along`). Across a joint of a tube the weights cross over within `blend` r
