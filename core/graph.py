@@ -106,11 +106,14 @@ def _near_pairs(pos: np.ndarray, rad: np.ndarray) -> np.ndarray:
     return np.stack([a[ok], idx[ok]], axis=1).astype(np.int64).reshape(-1, 2)
 
 
-def _end_bridges(pos: np.ndarray, rad: np.ndarray, edges: np.ndarray, reach: float = 4.0) -> np.ndarray:
+def _end_bridges(pos: np.ndarray, rad: np.ndarray, axis: np.ndarray, edges: np.ndarray,
+                 reach: float = 4.0) -> np.ndarray:
     """Pairs (end, node of another part) where a chain's end, carried on along its own
     direction, meets another part within `reach` of its radii, or twice that when it
     meets an end that points back at it: the chain stopped at a gap in the scan (a hole
-    at the fork of a Y, a thin tail's sparse stretch) and the part beyond continues it."""
+    at the fork of a Y, a thin tail's sparse stretch) and the part beyond continues it.
+    Only an end that runs along its own tube's axis (its slices' normals) carries on: a tip
+    curled sideways by its last slices points at whatever lies beside it."""
     adj = _adjacency(len(pos), edges)
     part = np.full(len(pos), -1)
     for k, nodes in enumerate(connected_parts(adj)):
@@ -130,6 +133,8 @@ def _end_bridges(pos: np.ndarray, rad: np.ndarray, edges: np.ndarray, reach: flo
         idx = idx[part[idx] != part[a]]
         d = pos[idx] - pos[a]
         dist = np.linalg.norm(d, axis=1)
+        if abs(out_dir[a] @ axis[a]) < 0.7:
+            continue
         ahead = d @ out_dir[a] > 0.7 * dist
         facing = -np.einsum("ij,ij->i", d, out_dir[idx]) > 0.5 * dist
         ok = ahead & ((dist <= reach * rad[a]) | facing)
@@ -383,7 +388,7 @@ def _tip(points: np.ndarray, tip: np.ndarray, inner: np.ndarray, r: float) -> np
     rel = points - tip
     along = rel @ d
     lateral = np.linalg.norm(rel - along[:, None] * d, axis=1)
-    near = (along > -r) & (lateral < r) & (along < 3.0 * r)
+    near = (along > -r) & (lateral < 1.5 * r) & (along < 3.0 * r)
     if not near.any():
         return tip
     reach = float(np.percentile(along[near], 99.5))
@@ -423,7 +428,7 @@ def build_tree(slice_centre: np.ndarray, slice_normal: np.ndarray, slice_radius:
     # a part whose slices never overlap its neighbour's (the root of a thin tail, where
     # no seed closed; a hole in the scan) would be a tree of its own: bridge the gap where
     # it is short, or where a chain's end points at the part beyond
-    near = np.vstack([_near_pairs(pos, rad), _end_bridges(pos, rad, mst)])
+    near = np.vstack([_near_pairs(pos, rad), _end_bridges(pos, rad, axis, mst)])
     both = np.vstack([mst, near])
     cost = np.concatenate([np.zeros(len(mst)), _bridge_cost(pos, axis, near)])
     mst = minimum_spanning_forest(pos, both, keep_first=len(mst), weight=cost)

@@ -12,7 +12,7 @@ Two steps, both vectorised over all points:
    under MIN_WEIGHT and are dropped.
 2. The point's own place sets the shares: full weight for the candidate it lies
    alongside, falling linearly to zero `blend` of its slice radius past that bone's end
-   (`_blend_along`). Across a joint of a tube the weights cross over within `blend` r
+   (`_blend_along`; of its distance to the bone x ALONG_AXIS where that is less). Across a joint of a tube the weights cross over within `blend` r
    either side of the joint plane, exactly, whatever the tilt of the slices: points
    farther than that move rigidly with their bone, and a 60 degree bend folds without
    tearing (tests/blender/test_rig.py measures both, and the ±15% bone distance).
@@ -34,6 +34,7 @@ from .errors import SliceRigError
 INFLUENCES = 4  # per point; what glTF and game engines accept
 BLEND = 0.4  # half-width of the blend across a joint, in the point's mean slice radius
 VOTE = 1.2  # a slice nominates every bone within this many of its radii of the nearest one
+ALONG_AXIS = 1.5  # ... or over this many times its distance to the nearest candidate bone, if less
 MIN_WEIGHT = 0.03  # smaller shares are dropped (as Clean Vertex Group Weights would): they only
 # clutter the vertex groups, and a stray share from a slice across two legs would drag a point
 _CHUNK = 1 << 22  # elements of the largest temporary (rows x bones)
@@ -95,7 +96,7 @@ def bind_weights(points: np.ndarray, point_ptr: np.ndarray, point_idx: np.ndarra
     for first in range(0, len(voted), step):
         rows = voted[first:first + step]
         out_weight[rows] = _blend_along(p[rows], head, tail, out_bone[rows], out_weight[rows] > 0,
-                                        blend * own_radius[rows])
+                                        own_radius[rows], blend)
 
     # points that no slice reached (or whose votes vanished) take the nearest bone whole
     lonely = np.setdiff1d(np.arange(n), voted)
@@ -114,9 +115,13 @@ def bind_weights(points: np.ndarray, point_ptr: np.ndarray, point_idx: np.ndarra
     return Weights(deform[out_bone].astype(np.int32), weight, int(len(lonely)))
 
 
-def _blend_along(p, head, tail, cand, valid, width) -> np.ndarray:
+def _blend_along(p, head, tail, cand, valid, radius, blend) -> np.ndarray:
     """(n,4) weights of the candidate bones `cand` (n,4) of points p (n,3): full weight on
-    the bone the point lies alongside, falling to zero over `width` past a bone's end.
+    the bone the point lies alongside, falling to zero over `blend` x `radius` (the point's
+    mean slice radius) past a bone's end. Where the point lies nearer than `radius` /
+    ALONG_AXIS to its nearest candidate, that distance sets the width instead: a surface
+    point's distance to its bone is its tube's radius, and at a junction a leg point in
+    slices across the body (radius the body's) would otherwise blend into the other leg.
 
     A bone's excess is how far the point lies beyond the segment's ends along its axis,
     plus how much farther from its axis the point is than from the nearest candidate's
@@ -132,6 +137,8 @@ def _blend_along(p, head, tail, cand, valid, width) -> np.ndarray:
     off_axis = np.where(valid, off_axis, np.inf)
     excess = np.hypot(beyond, off_axis - off_axis.min(axis=1, keepdims=True))
     excess = np.where(valid, excess, np.inf)
+    nearest = np.sqrt(np.where(valid, dist_sq, np.inf).min(axis=1))
+    width = blend * np.minimum(radius, ALONG_AXIS * nearest)
     x = np.clip((excess - excess.min(axis=1, keepdims=True)) / np.maximum(width, 1e-300)[:, None], 0.0, 1.0)
     w = np.where(valid, 1.0 - x, 0.0)
     return w / w.sum(axis=1, keepdims=True)
