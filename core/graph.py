@@ -133,7 +133,7 @@ def _end_bridges(pos: np.ndarray, rad: np.ndarray, axis: np.ndarray, edges: np.n
         idx = idx[part[idx] != part[a]]
         d = pos[idx] - pos[a]
         dist = np.linalg.norm(d, axis=1)
-        if abs(out_dir[a] @ axis[a]) < 0.7:
+        if abs(out_dir[a] @ axis[a]) < 0.5:
             continue
         ahead = d @ out_dir[a] > 0.7 * dist
         facing = -np.einsum("ij,ij->i", d, out_dir[idx]) > 0.5 * dist
