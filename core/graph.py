@@ -4,7 +4,8 @@ The paper joins skeleton points with a minimum spanning tree and leaves the rest
 Here: slice centres are clustered into nodes; two nodes may be joined only if their
 slices share scan points (so two legs that touch in space but not on the surface are
 never joined); the MST of that graph is pruned of noise twigs, junction scatter is
-collapsed into one joint, stray specks of a few nodes are dropped, chains are smoothed,
+collapsed into one joint, stray specks of a few nodes are dropped, chains are re-centred
+on the slices across them and smoothed,
 and tips are trimmed and extended to the end of the shape, where slices stop being
 cross-sections.
 """
@@ -17,6 +18,9 @@ import numpy as np
 
 from .neighbours import Grid, csr_rows
 from .sampling import voxel_keys
+
+RECENTRE = 0.5  # a chain point moves to the median centre of the slices within this many radii
+ACROSS = 0.8  # ... that run across the chain there (|cos| of plane normal and chain tangent)
 
 
 @dataclass(frozen=True)
@@ -381,6 +385,26 @@ def _smooth(p: np.ndarray, passes: int) -> np.ndarray:
     return p
 
 
+def _recentre(p: np.ndarray, r: np.ndarray, centres: np.ndarray, normals: np.ndarray, grid: Grid,
+              reach: float) -> np.ndarray:
+    """Inner chain points moved across the chain to the median of the centres of the slices
+    across it within `reach` radii: a node made of a few stray slices is a bump the
+    smoothing only spreads."""
+    out = p.copy()
+    tangent = np.gradient(p, axis=0)
+    tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-12)
+    ptr, idx = grid.radius(p[1:-1], reach * r[1:-1])
+    for i in range(1, len(p) - 1):
+        mine = idx[ptr[i - 1]:ptr[i]]
+        mine = mine[np.abs(normals[mine] @ tangent[i]) >= ACROSS]
+        near = centres[mine]
+        if len(near) < 3:
+            continue
+        shift = np.median(near - p[i], axis=0)
+        out[i] = p[i] + shift - (shift @ tangent[i]) * tangent[i]
+    return out
+
+
 def _tip(points: np.ndarray, tip: np.ndarray, inner: np.ndarray, r: float) -> np.ndarray:
     """Where the shape ends beyond `tip`, along the direction `inner` -> `tip`."""
     d = tip - inner
@@ -453,6 +477,7 @@ def build_tree(slice_centre: np.ndarray, slice_normal: np.ndarray, slice_radius:
         return key_id[n]
 
     cgrid = Grid(points, max(float(spacing[0]) * 2.0, 1e-12))
+    sgrid = Grid(slice_centre, max(float(np.median(slice_radius)), 1e-12))
     for path in chains(adj):
         # nodes within a re-placed junction's reach are scatter: the chain runs from the
         # junction to its first node beyond, joining that branch's axis smoothly
@@ -495,6 +520,8 @@ def build_tree(slice_centre: np.ndarray, slice_normal: np.ndarray, slice_radius:
             else:
                 p = np.vstack([p, new_tip])
                 r = np.concatenate([r, [r[-1]]])
+        if len(p) > 2:
+            p = _recentre(p, r, slice_centre, slice_normal, sgrid, RECENTRE)
         p = _smooth(p, smooth) if len(p) > 2 else p
         p, r = _resample(p, r, step)
         a = key(path[0], p[0], float(r[0]))
