@@ -19,6 +19,7 @@ import numpy as np
 from .neighbours import Grid, csr_rows
 from .sampling import voxel_keys
 
+TIP_BAND = 0.5  # a tip is the middle of the points within this many radii of the shape's end
 RECENTRE = 0.5  # a chain point moves to the median centre of the slices within this many radii
 ACROSS = 0.8  # ... that run across the chain there (|cos| of plane normal and chain tangent)
 
@@ -406,7 +407,8 @@ def _recentre(p: np.ndarray, r: np.ndarray, centres: np.ndarray, normals: np.nda
 
 
 def _tip(points: np.ndarray, tip: np.ndarray, inner: np.ndarray, r: float) -> np.ndarray:
-    """Where the shape ends beyond `tip`, along the direction `inner` -> `tip`."""
+    """Where the shape ends beyond `tip`, along the direction `inner` -> `tip`, centred on
+    the points at that end."""
     d = tip - inner
     d /= max(np.linalg.norm(d), 1e-12)
     rel = points - tip
@@ -416,7 +418,13 @@ def _tip(points: np.ndarray, tip: np.ndarray, inner: np.ndarray, r: float) -> np
     if not near.any():
         return tip
     reach = float(np.percentile(along[near], 99.5))
-    return tip + max(reach, 0.0) * d
+    end = tip + max(reach, 0.0) * d
+    # across the direction, the tip sits in the middle of the shape's last TIP_BAND radii:
+    # a direction a little off (a curved muzzle) would otherwise end on the cap's rim
+    band = near & (along >= reach - TIP_BAND * r)
+    if band.sum() >= 3:
+        end += (rel[band] - along[band][:, None] * d).mean(axis=0)
+    return end
 
 
 def node_axes(slice_normal: np.ndarray, node_of: np.ndarray, count: int) -> np.ndarray:
