@@ -2,8 +2,8 @@
 
 The local radius is estimated first: sparse seeds are cut on a coarse level with balls
 grown (in place, then coarser) until their slices close. That radius field sends every
-region to the level whose spacing fits it for evaluating planes, and takes its seeds
-from a sparser level. A slice that still reaches the rim of its ball is retried once,
+region to the level whose spacing fits it for evaluating planes (and no finer than the
+scan's own sampling there), and takes its seeds from a sparser level. A slice that still reaches the rim of its ball is retried once,
 one level coarser with a ball twice as large. A slice's points are its connected part
 on its level, expanded to the level-0 points each of them stands for.
 """
@@ -29,6 +29,7 @@ LINK = 2.0  # in-slab link distance, in level spacings
 _WIDEST_BALL = 24.0  # the radius estimate grows a ball up to this many spacings before going coarser
 _COMPANY = 4  # other slice centres a skeleton point needs within half its radius
 _ALIKE = 0.3  # ... with a radius within this share of its own
+_COMPANY_SPACINGS = 1.5  # ... or within this many spacings of its level, if farther (a thin, sparse tail)
 
 
 @dataclass(frozen=True)
@@ -132,7 +133,8 @@ def find_slices(levels: list[Level], params: SkeletonParams,
     # the coarse slices cannot see a part thinner than their spacing (a tail); there the
     # neighbourhood is a line, and its spread across gives the radius instead
     r0 = np.minimum(r_coarse, _line_radius(coarse))[coarse.owner]
-    want = _level_for(r0, levels)
+    # ... and no finer than the scan's own sampling there
+    want = np.maximum(_level_for(r0, levels), _sparse_level(levels))
 
     # 2. seeds: the points of the finest level at least seed_spacing radii apart (and no
     # finer than the level their planes are evaluated on, the one that fits the radius)
@@ -158,7 +160,8 @@ def find_slices(levels: list[Level], params: SkeletonParams,
     level_of = np.concatenate([np.full(len(i), lv) for i, _, lv in accepted])
     # a cross-section's farthest point is about one radius out (1.5 for an oval); far
     # more means the slice ran along the surface instead of across it
-    keep = _consensus(cuts.centre, cuts.radius) & (cuts.extent < 2.0 * cuts.radius)
+    spacing_of = np.array([lv.spacing for lv in levels])[level_of]
+    keep = _consensus(cuts.centre, cuts.radius, spacing_of) & (cuts.extent < 2.0 * cuts.radius)
     cuts, level_of = cuts.take(keep), level_of[keep]
     half = np.array([levels[lv].spacing for lv in level_of])
     if params.thickness is not None:
@@ -166,6 +169,18 @@ def find_slices(levels: list[Level], params: SkeletonParams,
     progress(0.72, "collecting slice members")
     ptr, idx = _members(levels, cuts, level_of, half, check)
     return Slices(cuts.centre, cuts.normal, cuts.radius, level_of, ptr, idx)
+
+
+def _sparse_level(levels: list[Level], k: int = 8) -> np.ndarray:
+    """Per level-0 point, the level whose spacing is nearest its own sampling: the square
+    root of the surface area per point, from the disc that holds its k nearest. Where a
+    scan is sparse (a thin tail scanned from afar), the finer levels hold the same few
+    points and their spacing would make slabs and links too short to hold a ring."""
+    base = levels[0]
+    nb, dist = base.grid.knn(base.points, k + 1)
+    local = np.median(dist[:, k][nb], axis=1) * np.sqrt(np.pi / k)
+    lv = np.round(np.log2(np.maximum(local, 1e-300) / base.spacing))
+    return np.clip(lv, 0, len(levels) - 1).astype(np.int64)
 
 
 def _coarsest_with(levels: list[Level], count: int) -> int:
@@ -186,12 +201,14 @@ def _line_radius(level: Level, k: int = 48) -> np.ndarray:
     return np.where(line, np.sqrt(vals[:, 0] + vals[:, 1]), np.inf)
 
 
-def _consensus(centre: np.ndarray, radius: np.ndarray) -> np.ndarray:
+def _consensus(centre: np.ndarray, radius: np.ndarray, spacing: np.ndarray) -> np.ndarray:
     """Slices whose centre has company: every seed around a ring finds the same centre,
-    so a true skeleton point has many neighbours within half a radius; a slice that went
-    astray (a plane through two parts, a tip) stands alone."""
+    so a true skeleton point has many neighbours within half a radius (or 1.5 spacings of
+    its level, where a thin part has few seeds around each ring); a slice that went astray
+    (a plane through two parts, a tip) stands alone."""
     grid = Grid(centre, max(float(np.median(radius)) * 0.5, 1e-12))
-    ptr, idx = grid.radius(centre, 0.5 * radius)
+    reach = np.maximum(0.5 * radius, _COMPANY_SPACINGS * spacing)
+    ptr, idx = grid.radius(centre, reach)
     # company means the same ring: a bloated slice (an oblique cut through a bend) has a
     # wide circle of "company" among the true centres, but not of its own size
     rows = csr_rows(ptr)
