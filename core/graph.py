@@ -102,19 +102,26 @@ def minimum_spanning_forest(pos: np.ndarray, edges: np.ndarray, keep_first: int 
     return edges[np.array(keep, np.int64)] if keep else np.zeros((0, 2), np.int64)
 
 
-def _near_pairs(pos: np.ndarray, rad: np.ndarray) -> np.ndarray:
-    """Node pairs closer than 1.5 times the sum of their radii."""
+def _near_pairs(pos: np.ndarray, rad: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """Node pairs closer than 1.5 times the sum of their radii, along both nodes' axes
+    (within 60 degrees): a gap is bridged along a tube, never across to the part beside
+    it (two legs, where an oblique slice bloats one node's radius)."""
     reach = 1.5 * (rad + rad.max())
     ptr, idx = Grid(pos, float(np.median(reach))).radius(pos, reach)
     a = csr_rows(ptr)
-    ok = (a < idx) & (np.linalg.norm(pos[a] - pos[idx], axis=1) < 1.5 * (rad[a] + rad[idx]))
+    d = pos[idx] - pos[a]
+    length = np.linalg.norm(d, axis=1)
+    d /= np.maximum(length, 1e-300)[:, None]
+    along = np.minimum(np.abs(np.einsum("ij,ij->i", d, axis[a])), np.abs(np.einsum("ij,ij->i", d, axis[idx])))
+    ok = (a < idx) & (length < 1.5 * (rad[a] + rad[idx])) & (along >= 0.5)
     return np.stack([a[ok], idx[ok]], axis=1).astype(np.int64).reshape(-1, 2)
 
 
 def _end_bridges(pos: np.ndarray, rad: np.ndarray, axis: np.ndarray, edges: np.ndarray,
                  reach: float = 4.0) -> np.ndarray:
     """Pairs (end, node of another part) where a chain's end, carried on along its own
-    direction, meets another part within `reach` of its radii, or twice that when it
+    direction, meets another part within `reach` of its radii (plus the radius of the node
+    it meets, which lies that far inside its own part's surface), or twice that when it
     meets an end that points back at it: the chain stopped at a gap in the scan (a hole
     at the fork of a Y, a thin tail's sparse stretch) and the part beyond continues it.
     Only an end that runs along its own tube's axis (its slices' normals) carries on: a tip
@@ -134,7 +141,7 @@ def _end_bridges(pos: np.ndarray, rad: np.ndarray, axis: np.ndarray, edges: np.n
     grid = Grid(pos, float(np.median(rad)))
     out = []
     for a in ends:
-        idx = grid.radius(pos[a][None], 2.0 * reach * rad[a])[1]
+        idx = grid.radius(pos[a][None], max(2.0 * reach * rad[a], reach * rad[a] + float(rad.max())))[1]
         idx = idx[part[idx] != part[a]]
         d = pos[idx] - pos[a]
         dist = np.linalg.norm(d, axis=1)
@@ -142,7 +149,8 @@ def _end_bridges(pos: np.ndarray, rad: np.ndarray, axis: np.ndarray, edges: np.n
             continue
         ahead = d @ out_dir[a] > 0.7 * dist
         facing = -np.einsum("ij,ij->i", d, out_dir[idx]) > 0.5 * dist
-        ok = ahead & ((dist <= reach * rad[a]) | facing)
+        # a node of a thicker part lies its own radius inside that part's surface
+        ok = ahead & ((dist <= reach * rad[a] + rad[idx]) | (facing & (dist <= 2.0 * reach * rad[a])))
         out += [(int(a), int(b)) for b in idx[ok]]
     return np.array(out, np.int64).reshape(-1, 2)
 
@@ -460,7 +468,7 @@ def build_tree(slice_centre: np.ndarray, slice_normal: np.ndarray, slice_radius:
     # a part whose slices never overlap its neighbour's (the root of a thin tail, where
     # no seed closed; a hole in the scan) would be a tree of its own: bridge the gap where
     # it is short, or where a chain's end points at the part beyond
-    near = np.vstack([_near_pairs(pos, rad), _end_bridges(pos, rad, axis, mst)])
+    near = np.vstack([_near_pairs(pos, rad, axis), _end_bridges(pos, rad, axis, mst)])
     both = np.vstack([mst, near])
     cost = np.concatenate([np.zeros(len(mst)), _bridge_cost(pos, axis, near)])
     mst = minimum_spanning_forest(pos, both, keep_first=len(mst), weight=cost)
