@@ -5,8 +5,9 @@ Sweep 1 rotates a plane that contains the normal line about n in steps of θ ove
 sweep 2 tilts the winner about n × n' in steps of θ, staying clear of the tangent plane.
 The "size" of a slice is the mean distance from its centre to its points, and the
 smallest slice wins; in the tilt sweep the size is weighed by how much the plane tilts
-against the surface (see TILT). Candidates come from a ball of radius ρ around P; a slice that
-reaches the rim of the ball is not "closed" and the caller retries it with a larger ball.
+against the surface (see TILT). Candidates come from a ball of radius ρ around P; a slice
+that reaches the rim of the ball is not "closed" and the caller retries it with a larger
+ball.
 """
 
 from __future__ import annotations

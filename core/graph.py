@@ -5,9 +5,8 @@ Here: slice centres are clustered into nodes; two nodes may be joined only if th
 slices share scan points (so two legs that touch in space but not on the surface are
 never joined); the MST of that graph is pruned of noise twigs, junction scatter is
 collapsed into one joint, stray specks of a few nodes are dropped, chains are re-centred
-on the slices across them and smoothed,
-and tips are trimmed and extended to the end of the shape, where slices stop being
-cross-sections.
+on the slices across them and smoothed, and tips are trimmed and extended to the end of
+the shape, where slices stop being cross-sections.
 """
 
 from __future__ import annotations
@@ -141,12 +140,12 @@ def _end_bridges(pos: np.ndarray, rad: np.ndarray, axis: np.ndarray, edges: np.n
     grid = Grid(pos, float(np.median(rad)))
     out = []
     for a in ends:
+        if abs(out_dir[a] @ axis[a]) < 0.5:
+            continue
         idx = grid.radius(pos[a][None], max(2.0 * reach * rad[a], reach * rad[a] + float(rad.max())))[1]
         idx = idx[part[idx] != part[a]]
         d = pos[idx] - pos[a]
         dist = np.linalg.norm(d, axis=1)
-        if abs(out_dir[a] @ axis[a]) < 0.5:
-            continue
         ahead = d @ out_dir[a] > 0.7 * dist
         facing = -np.einsum("ij,ij->i", d, out_dir[idx]) > 0.5 * dist
         # a node of a thicker part lies its own radius inside that part's surface

@@ -3,8 +3,8 @@
 The local radius is estimated first: sparse seeds are cut on a coarse level with balls
 grown (in place, then coarser) until their slices close. That radius field sends every
 region to the level whose spacing fits it for evaluating planes (and no finer than the
-scan's own sampling there), and takes its seeds from a sparser level. A slice that still reaches the rim of its ball is retried once,
-one level coarser with a ball twice as large. A slice's points are its connected part
+scan's own sampling there), and takes its seeds from a sparser level. A slice that still
+reaches the rim of its ball is retried once, one level coarser with a ball twice as large. A slice's points are its connected part
 on its level, expanded to the level-0 points each of them stands for.
 """
 

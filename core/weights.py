@@ -12,7 +12,8 @@ Two steps, both vectorised over all points:
    under MIN_WEIGHT and are dropped.
 2. The point's own place sets the shares: full weight for the candidate it lies
    alongside, falling linearly to zero `blend` of its slice radius past that bone's end
-   (`_blend_along`; of its distance to the bone x ALONG_AXIS where that is less). Across a joint of a tube the weights cross over within `blend` r
+   (`_blend_along`; of NEAREST_BONE x its distance to the bone where that is less).
+   Across a joint of a tube the weights cross over within `blend` r
    either side of the joint plane, exactly, whatever the tilt of the slices: points
    farther than that move rigidly with their bone, and a 60 degree bend folds without
    tearing (tests/blender/test_rig.py measures both, and the ±15% bone distance).
@@ -34,7 +35,7 @@ from .errors import SliceRigError
 INFLUENCES = 4  # per point; what glTF and game engines accept
 BLEND = 0.4  # half-width of the blend across a joint, in the point's mean slice radius
 VOTE = 1.2  # a slice nominates every bone within this many of its radii of the nearest one
-ALONG_AXIS = 1.5  # ... or over this many times its distance to the nearest candidate bone, if less
+NEAREST_BONE = 1.5  # ... or over this many times the point's distance to its nearest candidate, if less
 MIN_WEIGHT = 0.03  # smaller shares are dropped (as Clean Vertex Group Weights would): they only
 # clutter the vertex groups, and a stray share from a slice across two legs would drag a point
 _CHUNK = 1 << 22  # elements of the largest temporary (rows x bones)
@@ -118,8 +119,8 @@ def bind_weights(points: np.ndarray, point_ptr: np.ndarray, point_idx: np.ndarra
 def _blend_along(p, head, tail, cand, valid, radius, blend) -> np.ndarray:
     """(n,4) weights of the candidate bones `cand` (n,4) of points p (n,3): full weight on
     the bone the point lies alongside, falling to zero over `blend` x `radius` (the point's
-    mean slice radius) past a bone's end. Where the point lies nearer than `radius` /
-    ALONG_AXIS to its nearest candidate, that distance sets the width instead: a surface
+    mean slice radius) past a bone's end, or over `blend` x NEAREST_BONE x its distance to
+    the nearest candidate where that is less: a surface
     point's distance to its bone is its tube's radius, and at a junction a leg point in
     slices across the body (radius the body's) would otherwise blend into the other leg.
 
@@ -138,7 +139,7 @@ def _blend_along(p, head, tail, cand, valid, radius, blend) -> np.ndarray:
     excess = np.hypot(beyond, off_axis - off_axis.min(axis=1, keepdims=True))
     excess = np.where(valid, excess, np.inf)
     nearest = np.sqrt(np.where(valid, dist_sq, np.inf).min(axis=1))
-    width = blend * np.minimum(radius, ALONG_AXIS * nearest)
+    width = blend * np.minimum(radius, NEAREST_BONE * nearest)
     x = np.clip((excess - excess.min(axis=1, keepdims=True)) / np.maximum(width, 1e-300)[:, None], 0.0, 1.0)
     w = np.where(valid, 1.0 - x, 0.0)
     return w / w.sum(axis=1, keepdims=True)
