@@ -434,7 +434,7 @@ def _tip(points: np.ndarray, tip: np.ndarray, inner: np.ndarray, r: float) -> np
     return end
 
 
-def node_axes(slice_normal: np.ndarray, node_of: np.ndarray, count: int) -> np.ndarray:
+def _slice_axes(slice_normal: np.ndarray, node_of: np.ndarray, count: int) -> np.ndarray:
     """Each node's axis: the principal direction of its slices' (unsigned) plane normals."""
     outer = np.zeros((count, 3, 3))
     np.add.at(outer, node_of, slice_normal[:, :, None] * slice_normal[:, None, :])
@@ -458,7 +458,7 @@ def build_tree(slice_centre: np.ndarray, slice_normal: np.ndarray, slice_radius:
                points: np.ndarray, prune: float, merge: float, smooth: int) -> Tree:
     """The whole graph stage. `points` are the level-0 representatives the members index."""
     pos, rad, node_of = cluster_centres(slice_centre, slice_radius, slice_level, spacing)
-    axis = node_axes(slice_normal, node_of, len(pos))
+    axis = _slice_axes(slice_normal, node_of, len(pos))
     cand = shared_point_edges(node_of, member_ptr, member_idx)
     # neighbours along a tube are about half a radius apart: a long edge jumps a gap
     length = np.linalg.norm(pos[cand[:, 0]] - pos[cand[:, 1]], axis=1)

@@ -4,8 +4,9 @@ The local radius is estimated first: sparse seeds are cut on a coarse level with
 grown (in place, then coarser) until their slices close. That radius field sends every
 region to the level whose spacing fits it for evaluating planes (and no finer than the
 scan's own sampling there), and takes its seeds from a sparser level. A slice that still
-reaches the rim of its ball is retried once, one level coarser with a ball twice as large. A slice's points are its connected part
-on its level, expanded to the level-0 points each of them stands for.
+reaches the rim of its ball is retried once, one level coarser with a ball twice as large.
+A slice's points are its connected part on its level, expanded to the level-0 points each
+of them stands for.
 """
 
 from __future__ import annotations
@@ -162,8 +163,7 @@ def find_slices(levels: list[Level], params: SkeletonParams,
     # more means the slice ran along the surface instead of across it
     spacing_of = np.array([lv.spacing for lv in levels])[level_of]
     keep = _consensus(cuts.centre, cuts.radius, spacing_of) & (cuts.extent < 2.0 * cuts.radius)
-    cuts, level_of = cuts.take(keep), level_of[keep]
-    half = np.array([levels[lv].spacing for lv in level_of])
+    cuts, level_of, half = cuts.take(keep), level_of[keep], spacing_of[keep]
     if params.thickness is not None:
         half = np.maximum(half, params.thickness / 2.0)
     progress(0.72, "collecting slice members")

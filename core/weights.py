@@ -13,8 +13,8 @@ Two steps, both vectorised over all points:
 2. The point's own place sets the shares: full weight for the candidate it lies
    alongside, falling linearly to zero `blend` of its slice radius past that bone's end
    (`_blend_along`; of NEAREST_BONE x its distance to the bone where that is less).
-   Across a joint of a tube the weights cross over within `blend` r
-   either side of the joint plane, exactly, whatever the tilt of the slices: points
+   Across a joint of a tube the weights cross over within `blend` r either side of the
+   joint plane, exactly, whatever the tilt of the slices: points
    farther than that move rigidly with their bone, and a 60 degree bend folds without
    tearing (tests/blender/test_rig.py measures both, and the ±15% bone distance).
 
@@ -120,9 +120,9 @@ def _blend_along(p, head, tail, cand, valid, radius, blend) -> np.ndarray:
     """(n,4) weights of the candidate bones `cand` (n,4) of points p (n,3): full weight on
     the bone the point lies alongside, falling to zero over `blend` x `radius` (the point's
     mean slice radius) past a bone's end, or over `blend` x NEAREST_BONE x its distance to
-    the nearest candidate where that is less: a surface
-    point's distance to its bone is its tube's radius, and at a junction a leg point in
-    slices across the body (radius the body's) would otherwise blend into the other leg.
+    the nearest candidate where that is less: a surface point's distance to its bone is
+    its tube's radius, and at a junction a leg point in slices across the body (radius
+    the body's) would otherwise blend into the other leg.
 
     A bone's excess is how far the point lies beyond the segment's ends along its axis,
     plus how much farther from its axis the point is than from the nearest candidate's
