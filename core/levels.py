@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .denoise import NOISY, averaged, thickness
 from .neighbours import Grid
 from .normals import local_frames
 from .sampling import voxel_count, voxel_reps
@@ -38,13 +39,18 @@ def sample_spacing(points: np.ndarray, rng: np.random.Generator) -> float:
     return float(np.median(dist[:, 1])) * np.sqrt(len(pick) / len(points))
 
 
-def build_levels(points: np.ndarray, max_points: int, neighbours: int, rng: np.random.Generator) -> tuple[list[Level], np.ndarray]:
-    """Levels from fine to coarse, and the level-0 voxel of every input point."""
+def build_levels(points: np.ndarray, max_points: int, neighbours: int,
+                 rng: np.random.Generator) -> tuple[list[Level], np.ndarray, float]:
+    """Levels from fine to coarse, the level-0 voxel of every input point, and the
+    noise measured on level 0 (see denoise: above NOISY, positions are averaged)."""
     spacing = sample_spacing(points, rng) * 0.9
     while voxel_count(points, spacing) > max_points:
         spacing *= 1.25
     reps, voxel = voxel_reps(points, spacing)
     base_pts = points[reps]
+    noise = thickness(Grid(base_pts, 2.0 * spacing), spacing, rng)
+    if noise > NOISY:
+        base_pts = averaged(points, voxel, Grid(base_pts, 2.0 * spacing))
     levels: list[Level] = []
     current = np.arange(len(reps))
     owner = np.arange(len(reps))
@@ -60,4 +66,4 @@ def build_levels(points: np.ndarray, max_points: int, neighbours: int, rng: np.r
         current = current[sub]
         owner = cell[owner]  # voxel v's representative is point v of the next level
         h *= 2.0
-    return levels, voxel
+    return levels, voxel, noise
