@@ -52,7 +52,7 @@ def _level_for(radius: np.ndarray, levels: list[Level]) -> np.ndarray:
     return np.clip(lv, 0, len(levels) - 1).astype(np.int64)
 
 
-def _cut_with_retries(levels: list[Level], params: SkeletonParams, seeds: np.ndarray, normals: np.ndarray,
+def _cut_with_retries(levels: list[Level], params: SkeletonParams, seeds: np.ndarray,
                       level: np.ndarray, radius: np.ndarray, on_done: Callable[[int], None],
                       check: Callable[[], None], grow_in_place: bool = False) -> list[tuple[np.ndarray, Cuts, int]]:
     """Cut every seed at its level; retry a slice that reaches the rim of its ball once,
@@ -71,19 +71,23 @@ def _cut_with_retries(levels: list[Level], params: SkeletonParams, seeds: np.nda
         retry = []
         for lv, ids in groups:
             lvl = levels[lv]
+            # a seed's normal is taken on the level it is cut on, at the scale of the ring
+            # (a seed is a point of every level finer than its own; the normal of the sparse
+            # level it was picked from spans the gap between a leg and the torso above it)
+            at = lvl.grid.knn(seeds[ids], 1)[0][:, 0]
             if lv > 0:
                 # a part thinner than this level's spacing shows no ring here: go finer
-                thin = lvl.thin[lvl.grid.knn(seeds[ids], 1)[0][:, 0]] & ~went_up[ids]
+                thin = lvl.thin[at] & ~went_up[ids]
                 finer = ids[thin]
                 radius[finer] = np.minimum(radius[finer], lvl.spacing)
                 level[finer] = np.minimum(lv - 1, _level_for(radius[finer], levels))
                 retry.append(finer)
-                ids = ids[~thin]
+                ids, at = ids[~thin], at[~thin]
                 if not len(ids):
                     continue
             lam = params.thickness if params.thickness is not None else 1.5 * lvl.spacing
             rho = float(np.median(np.maximum(params.ball * radius[ids], 6.0 * lvl.spacing)))
-            cuts = optimal_cuts(lvl.grid, lvl.normals, lvl.border, seeds[ids], normals[ids], rho, lam,
+            cuts = optimal_cuts(lvl.grid, lvl.normals, lvl.border, seeds[ids], lvl.normals[at], rho, lam,
                                 params.angle_step, LINK * lvl.spacing, check)
             ok = cuts.closed & cuts.valid
             if ok.any():
@@ -118,7 +122,7 @@ def find_slices(levels: list[Level], params: SkeletonParams,
     # coarser retry (a part just over the ball, unresolved one level up), start wider
     for start in (6.0, 9.0, 13.5):
         start_r = np.full(len(sparse.points), start * levels[coarse_lv].spacing / params.ball)
-        found = _cut_with_retries(levels, params, sparse.points, sparse.normals, start_lv, start_r,
+        found = _cut_with_retries(levels, params, sparse.points, start_lv, start_r,
                                   lambda n: None, check, grow_in_place=True)
         if found:
             break
@@ -144,7 +148,6 @@ def find_slices(levels: list[Level], params: SkeletonParams,
     seed_level = np.clip(np.maximum(seed_level, want), 0, len(levels) - 1).astype(np.int64)
     picks = [seed_level[lv.base] == i for i, lv in enumerate(levels)]
     seeds = np.concatenate([lv.points[p] for lv, p in zip(levels, picks)])
-    seed_n = np.concatenate([lv.normals[p] for lv, p in zip(levels, picks)])
     seed_lv = np.concatenate([want[lv.base[p]] for lv, p in zip(levels, picks)])
     seed_r = np.concatenate([r0[lv.base[p]] for lv, p in zip(levels, picks)])
     done = [0]
@@ -153,7 +156,7 @@ def find_slices(levels: list[Level], params: SkeletonParams,
         done[0] += n
         progress(0.1 + 0.6 * min(done[0] / max(len(seeds), 1), 1.0), f"cutting planes: {done[0]} slices")
 
-    accepted = _cut_with_retries(levels, params, seeds, seed_n, seed_lv, seed_r, on_done, check)
+    accepted = _cut_with_retries(levels, params, seeds, seed_lv, seed_r, on_done, check)
     if not accepted:
         raise SliceRigError("No cross-section closed around any seed: the shape is not tubular at any scale "
                             "the points resolve. Check that the object is a scan of a body, limb or pipe.")
