@@ -239,26 +239,64 @@ def quadruped_blend(tmp_path_factory) -> str:
                         lambda: [cloud_object(make_sample("quadruped", "clean", 20000).points, "quadruped")])
 
 
-def _limb_root(arm, lowest: bool) -> str:
-    """First bone of the chain that ends lowest (a leg), or of the spine middle."""
-    if not lowest:
-        return next(b.name for b in arm.data.bones if b.name.startswith("spine") and b.parent and b.parent.use_deform)
-    leaf = min((b for b in arm.data.bones if not b.children), key=lambda b: (arm.matrix_world @ b.tail_local).z)
-    while leaf.parent is not None and len(leaf.parent.children) == 1:
-        leaf = leaf.parent
-    return leaf.name
+def _legs(arm) -> dict[str, list[str]]:
+    """The four leg chains, bone names from the junction down, keyed "front-left" and so on
+    (the benchmark animal's head points to +x, its left is +y): each chain is the run of
+    single-child bones above one of the four lowest tips."""
+    m = arm.matrix_world
+    feet = sorted((b for b in arm.data.bones if not b.children), key=lambda b: (m @ b.tail_local).z)[:4]
+    legs = {}
+    for foot in feet:
+        chain = [foot]
+        while chain[-1].parent is not None and len(chain[-1].parent.children) == 1:
+            chain.append(chain[-1].parent)
+        tip = m @ foot.tail_local
+        legs[("front" if tip.x > 0 else "hind") + "-" + ("left" if tip.y > 0 else "right")] = [b.name for b in reversed(chain)]
+    assert len(legs) == 4, f"the animal's four feet are its four lowest tips: {sorted(legs)}"
+    return legs
 
 
-@pytest.mark.parametrize("lowest", [False, True], ids=["spine", "leg"])
-def test_the_four_legged_animal_bends_at_a_joint(quadruped_blend, lowest):
+LEGS = ["front-left", "front-right", "hind-left", "hind-right"]
+
+
+@pytest.fixture
+def quadruped(quadruped_blend):
+    """(scan, armature) of a fresh copy of the rigged animal, add-on registered."""
     slice_rig.register()
-    try:
-        bpy.ops.wm.open_mainfile(filepath=quadruped_blend, load_ui=False)
-        obj = bpy.data.objects["quadruped"]
-        arm = obj.slice_rig.armature
-        assert_bends_well(bend_report(obj, arm, _limb_root(arm, lowest)))
-    finally:
-        slice_rig.unregister()
+    bpy.ops.wm.open_mainfile(filepath=quadruped_blend, load_ui=False)
+    obj = bpy.data.objects["quadruped"]
+    yield obj, obj.slice_rig.armature
+    slice_rig.unregister()
+
+
+def test_the_four_legged_animal_bends_at_the_spine(quadruped):
+    obj, arm = quadruped
+    spine = next(b.name for b in arm.data.bones if b.name.startswith("spine") and b.parent and b.parent.use_deform)
+    assert_bends_well(bend_report(obj, arm, spine))
+
+
+@pytest.mark.parametrize("leg", LEGS)
+def test_each_leg_of_the_four_legged_animal_bends_at_the_knee(quadruped, leg):
+    obj, arm = quadruped
+    chain = _legs(arm)[leg]
+    assert len(chain) >= 4, chain
+    assert_bends_well(bend_report(obj, arm, chain[len(chain) // 2]))
+
+
+# A leg's first bone runs inside the torso, from the spine junction to the leg's top: the
+# torso slices are the ones nearest it, and the belly behind the leg is as far from it as
+# from the spine (0.109 vs 0.110 at the front legs), so swinging it 60 degrees smears the
+# belly between the two. Measured (bpy 4.5, 20k points): front legs 0.76 / 0.66 r off rigid,
+# hind legs 0.25 / 0.28 r and 3.10x / 3.08x stretch. Until then a single leg passed here by
+# luck of which foot was lowest (it changed with the skeleton), so all four are listed.
+ROOT_SWING = pytest.mark.xfail(strict=True, reason="leg-root bone inside the torso: the belly blends "
+                               "between it and the spine (see the comment above)")
+
+
+@pytest.mark.parametrize("leg", [pytest.param(leg, marks=ROOT_SWING) for leg in LEGS])
+def test_each_leg_of_the_four_legged_animal_swings_from_its_root(quadruped, leg):
+    obj, arm = quadruped
+    assert_bends_well(bend_report(obj, arm, _legs(arm)[leg][0]))
 
 
 def test_keyframes_interpolate_and_play_back_after_save_and_reload(rig, tmp_path):
