@@ -33,14 +33,18 @@ def thickness(grid: Grid, spacing: float, rng: np.random.Generator) -> float:
     return float(np.median(np.sqrt(np.maximum(smallest, 0.0)))) / spacing
 
 
-def averaged(points: np.ndarray, voxel: np.ndarray, grid: Grid) -> np.ndarray:
-    """Per voxel (the points of `grid`, one per voxel), the mean of the input points in the
-    _AVERAGED nearest voxels, each voxel weighted by its count: at 20k points a voxel holds
-    one point; at a million, some 25, and the average spans the same neighbourhood."""
-    count = np.bincount(voxel, minlength=len(grid.points)).astype(np.float64)
-    total = np.stack([np.bincount(voxel, weights=points[:, c], minlength=len(grid.points)) for c in range(3)], axis=1)
+def averaged(points: np.ndarray, voxel: np.ndarray, reps: np.ndarray, spacing: float) -> np.ndarray:
+    """Per voxel (`reps`: one point per voxel of side `spacing`), the mean of the input
+    points in the _AVERAGED nearest voxels, each voxel weighted by its count: at 20k
+    points a voxel holds one point; at a million, some 25, and the average spans the same
+    neighbourhood."""
+    count = np.bincount(voxel, minlength=len(reps)).astype(np.float64)
+    total = np.stack([np.bincount(voxel, weights=points[:, c], minlength=len(reps)) for c in range(3)], axis=1)
+    # cells wider than the 24th neighbour's distance (some 5 spacings on a noisy shell)
+    # answer almost every query in one scan
+    grid = Grid(reps, 6.0 * spacing)
     out = np.empty_like(total)
-    for lo in range(0, len(grid.points), 50_000):
-        idx, _ = grid.knn(grid.points[lo : lo + 50_000], min(_AVERAGED, len(grid.points)))
+    for lo in range(0, len(reps), 50_000):
+        idx, _ = grid.knn(reps[lo : lo + 50_000], min(_AVERAGED, len(reps)))
         out[lo : lo + len(idx)] = total[idx].sum(axis=1) / count[idx].sum(axis=1)[:, None]
     return out

@@ -50,7 +50,7 @@ def build_levels(points: np.ndarray, max_points: int, neighbours: int,
     base_pts = points[reps]
     noise = thickness(Grid(base_pts, 2.0 * spacing), spacing, rng)
     if noise > NOISY:
-        base_pts = averaged(points, voxel, Grid(base_pts, 2.0 * spacing))
+        base_pts = averaged(points, voxel, base_pts, spacing)
     levels: list[Level] = []
     current = np.arange(len(reps))
     owner = np.arange(len(reps))
