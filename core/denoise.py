@@ -20,31 +20,37 @@ from .neighbours import Grid
 NOISY = 0.4  # median thickness of 8 nearest points, in spacings, above which a cloud is noisy
 _AVERAGED = 24  # a noisy position becomes the mean of this many nearest (noise / 5)
 _PROBES = 2000  # points the thickness is measured on
+_SCALE_POINTS = 20_000  # both are judged on a random subset this large: the same patch at any size
 
 
-def thickness(grid: Grid, spacing: float, rng: np.random.Generator) -> float:
-    """Median RMS distance of a point's 8 nearest from their best-fit plane, in spacings."""
-    pts = grid.points
-    probe = pts[rng.choice(len(pts), size=min(len(pts), _PROBES), replace=False)]
-    idx, _ = grid.knn(probe, min(8, len(pts)))
-    nb = pts[idx]
+def subset(points: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """The random subset of at most _SCALE_POINTS points noise is judged and averaged on.
+    Noise is a length: on a denser cloud the 8 or 24 nearest span a smaller patch, and at
+    a million points 24 neighbours lie within the noise itself and average nothing out."""
+    if len(points) <= _SCALE_POINTS:
+        return points
+    return points[rng.choice(len(points), size=_SCALE_POINTS, replace=False)]
+
+
+def thickness(points: np.ndarray, spacing: float, rng: np.random.Generator) -> float:
+    """Median RMS distance of a point's 8 nearest from their best-fit plane, in spacings
+    (the sampling of `points`)."""
+    probe = points[rng.choice(len(points), size=min(len(points), _PROBES), replace=False)]
+    idx, _ = Grid(points, 3.0 * spacing).knn(probe, min(8, len(points)))
+    nb = points[idx]
     rel = nb - nb.mean(axis=1, keepdims=True)
     smallest = np.linalg.eigvalsh(np.einsum("nki,nkj->nij", rel, rel) / idx.shape[1])[:, 0]
     return float(np.median(np.sqrt(np.maximum(smallest, 0.0)))) / spacing
 
 
-def averaged(points: np.ndarray, voxel: np.ndarray, reps: np.ndarray, spacing: float) -> np.ndarray:
-    """Per voxel (`reps`: one point per voxel of side `spacing`), the mean of the input
-    points in the _AVERAGED nearest voxels, each voxel weighted by its count: at 20k
-    points a voxel holds one point; at a million, some 25, and the average spans the same
-    neighbourhood."""
-    count = np.bincount(voxel, minlength=len(reps)).astype(np.float64)
-    total = np.stack([np.bincount(voxel, weights=points[:, c], minlength=len(reps)) for c in range(3)], axis=1)
+def averaged(points: np.ndarray, spacing: float, reps: np.ndarray) -> np.ndarray:
+    """Each of `reps` moved to the mean of its _AVERAGED nearest `points` (of sampling
+    `spacing`)."""
     # cells wider than the 24th neighbour's distance (some 5 spacings on a noisy shell)
     # answer almost every query in one scan
-    grid = Grid(reps, 6.0 * spacing)
-    out = np.empty_like(total)
+    grid = Grid(points, 6.0 * spacing)
+    out = np.empty_like(reps)
     for lo in range(0, len(reps), 50_000):
-        idx, _ = grid.knn(reps[lo : lo + 50_000], min(_AVERAGED, len(reps)))
-        out[lo : lo + len(idx)] = total[idx].sum(axis=1) / count[idx].sum(axis=1)[:, None]
+        idx, _ = grid.knn(reps[lo : lo + 50_000], min(_AVERAGED, len(points)))
+        out[lo : lo + len(idx)] = points[idx].mean(axis=1)
     return out

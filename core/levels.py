@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .denoise import NOISY, averaged, thickness
+from .denoise import NOISY, averaged, subset, thickness
 from .neighbours import Grid
 from .normals import local_frames
 from .sampling import voxel_count, voxel_reps
@@ -42,18 +42,20 @@ def sample_spacing(points: np.ndarray, rng: np.random.Generator) -> float:
 def build_levels(points: np.ndarray, max_points: int, neighbours: int,
                  rng: np.random.Generator) -> tuple[list[Level], np.ndarray, float]:
     """Levels from fine to coarse, the level-0 voxel of every input point, and the
-    noise measured on level 0 (see denoise: above NOISY, positions are averaged)."""
+    scan's noise (see denoise: above NOISY, the level-0 positions are averaged)."""
+    sub = subset(points, rng)
+    sub_spacing = sample_spacing(sub, rng)
+    noise = thickness(sub, sub_spacing, rng)
     spacing = sample_spacing(points, rng) * 0.9
     while voxel_count(points, spacing) > max_points:
         spacing *= 1.25
     reps, voxel = voxel_reps(points, spacing)
     base_pts = points[reps]
-    noise = thickness(Grid(base_pts, 2.0 * spacing), spacing, rng)
     if noise > NOISY:
-        base_pts = averaged(points, voxel, base_pts, spacing)
+        base_pts, spacing, voxel = _denoised_base(points, reps, voxel, sub, sub_spacing, max_points, rng)
     levels: list[Level] = []
-    current = np.arange(len(reps))
-    owner = np.arange(len(reps))
+    current = np.arange(len(base_pts))
+    owner = np.arange(len(base_pts))
     h = spacing
     while True:
         pts = base_pts[current]
@@ -62,8 +64,27 @@ def build_levels(points: np.ndarray, max_points: int, neighbours: int,
         levels.append(Level(h, pts, grid, normals, border, thin, current, owner))
         if len(current) < 400:
             break
-        sub, cell = voxel_reps(pts, 2.0 * h)
-        current = current[sub]
+        keep, cell = voxel_reps(pts, 2.0 * h)
+        current = current[keep]
         owner = cell[owner]  # voxel v's representative is point v of the next level
         h *= 2.0
     return levels, voxel, noise
+
+
+def _denoised_base(points: np.ndarray, reps: np.ndarray, voxel: np.ndarray, sub: np.ndarray, sub_spacing: float,
+                   max_points: int, rng: np.random.Generator) -> tuple[np.ndarray, float, np.ndarray]:
+    """Level 0 of a noisy cloud: the averaged subset, voxelised at the subset's sampling,
+    and the level-0 point of every input point: the one nearest its voxel's averaged
+    representative. A noisy shell fills more voxels than its surface, so voxelising the
+    raw cloud and averaging afterwards would stack several representatives over one spot
+    of the surface (at a million points) and leave gaps beside them. The spacing stays the
+    raw subset's: on the averaged surface the points lie closer, but at their own finer
+    spacing the fifth of the noise that is left would be a spacing wide."""
+    smooth = averaged(sub, sub_spacing, sub)
+    spacing = sub_spacing * 0.9
+    while voxel_count(smooth, spacing) > max_points:
+        spacing *= 1.25
+    keep, _ = voxel_reps(smooth, spacing)
+    base_pts = smooth[keep]
+    nearest = Grid(base_pts, 2.0 * spacing).knn(averaged(sub, sub_spacing, points[reps]), 1)[0][:, 0]
+    return base_pts, spacing, nearest[voxel]

@@ -126,7 +126,7 @@ def extract_skeleton(points: np.ndarray, normals: np.ndarray | None = None,
     slice_node = Grid(tree.nodes, cell).knn(slices.centre, 1)[0][:, 0]
 
     report(0.9, "mapping slices to points")
-    point_ptr, point_idx, slice_ptr, slice_idx = _expand_members(slices.member_ptr, slices.member_idx, voxel)
+    point_ptr, point_idx, slice_ptr, slice_idx = _expand_members(slices.member_ptr, slices.member_idx, voxel, len(levels[0].points))
     axis = _node_axes(tree.nodes, tree.edges)
     report(1.0, "done")
     return Skeleton(tree.nodes, tree.edges, tree.radius, axis, slices.centre, slices.normal,
@@ -134,13 +134,12 @@ def extract_skeleton(points: np.ndarray, normals: np.ndarray | None = None,
                     time.perf_counter() - start)
 
 
-def _expand_members(ptr: np.ndarray, idx: np.ndarray, voxel: np.ndarray):
+def _expand_members(ptr: np.ndarray, idx: np.ndarray, voxel: np.ndarray, n_vox: int):
     """Slice membership over level-0 voxels -> over every input point (both directions).
 
     At a million points there are some 45 million memberships: the index arrays are
     int32 whenever they fit, and both directions are gathered from the small voxel-level
     tables (one int64 temporary of the output's size each), never argsorted at full size."""
-    n_vox = int(voxel.max()) + 1
     n_slices = len(ptr) - 1
     rows = csr_rows(ptr)
     # voxel -> slices (CSR), and voxel -> its input points (CSR)
