@@ -43,10 +43,10 @@ def build_levels(points: np.ndarray, max_points: int, neighbours: int,
                  rng: np.random.Generator) -> tuple[list[Level], np.ndarray, float]:
     """Levels from fine to coarse, the level-0 voxel of every input point, and the
     scan's noise (see denoise: above NOISY, the level-0 positions are averaged)."""
-    sub = subset(points, rng)
-    sub_spacing = sample_spacing(sub, rng)
-    noise = thickness(sub, sub_spacing, rng)
     spacing = sample_spacing(points, rng) * 0.9
+    sub = subset(points, rng)
+    sub_spacing = sample_spacing(sub, rng) if len(sub) < len(points) else spacing / 0.9
+    noise = thickness(sub, sub_spacing, rng)
     while voxel_count(points, spacing) > max_points:
         spacing *= 1.25
     reps, voxel = voxel_reps(points, spacing)
