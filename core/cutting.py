@@ -25,6 +25,9 @@ ALIGNED = 0.75  # cosine between P's normal line and P -> centre for a true cros
 ON_RING = 0.5  # least |P -> centre| over the slice radius: P is on the ring, not inside it
 ROUND = (0.5, 1.6)  # a ring's 5th / 95th percentile distance from its centre, in slice radii
 SECOND_GAP = 60.0  # degrees: a ring has at most one gap wider than this around its centre
+# ... or than SPARSE_GAP times the mean gap (360 / members): 8 points round a sparse tail's
+# ring leave second gaps of 70-100 degrees by chance; two parts joined leave two of ~180
+SPARSE_GAP = 2.0
 # In the tilt sweep a slice's size counts 1 + TILT x its members' mean cos^2 against the plane
 # normal (0 across a tube, sin^2(t)/2 tilted by t). By size alone, at a bulge (a vase's
 # belly, a torso's) tilting toward the narrower side always wins, so no centre ever lands
@@ -345,7 +348,8 @@ def optimal_cuts(
         inward &= np.linalg.norm(centre_rel, axis=1) >= ON_RING * radius
         # ... and the ring goes round its centre, with at most one wide gap (a hole): two
         # parts joined by a coarse level's link (two legs) leave two
-        inward &= _second_gap(pts - centre_rel[:, None], conn, e1, e2) <= np.radians(SECOND_GAP)
+        inward &= _second_gap(pts - centre_rel[:, None], conn, e1, e2) <= np.maximum(
+            np.radians(SECOND_GAP), SPARSE_GAP * 2.0 * np.pi / np.maximum(count, 1))
         # ... and it is round enough: a ring's points all lie about one radius out (an
         # oval's from half to one and a half); a slab along the surface (two strips, the
         # centre between them) has points near its centre and far beyond
