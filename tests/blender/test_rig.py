@@ -187,6 +187,7 @@ def bend_report(obj, arm, bone_name: str, reach: float = 1.0) -> dict:
 
 
 def assert_bends_well(report: dict) -> None:
+    print("bend:", {k: round(v, 4) if isinstance(v, float) else v for k, v in report.items()})  # shown with pytest -rP
     assert report["far_moving"] > 100 and report["far_static"] > 100, report
     assert report["swing"] > 1.0, f"the bend is really there: the child side moves {report['swing']:.2f} r"
     assert report["rigid"] < 0.01, f"points beyond one radius off rigid by {report['rigid']:.2%} of r"
@@ -228,6 +229,7 @@ def test_on_a_vertex_only_cloud_slice_weights_fold_where_blenders_automatic_weig
     select_only(arm, obj)
     assert bpy.ops.object.parent_set(type="ARMATURE_AUTO") == {"FINISHED"}
     theirs = bend_report(obj, arm, bone)
+    print("automatic weights bend:", {k: round(v, 4) if isinstance(v, float) else v for k, v in theirs.items()})
     assert theirs["tear"] > TEAR, f"automatic weights gave a smooth fold ({theirs['tear']:.2f}x)?"
     assert theirs["tear"] > 2 * ours["tear"]
 
