@@ -1,7 +1,7 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Slice memberships + bones -> per-point bone weights (at most 4 influences).
 
-Two steps, both vectorised over all points:
+Three steps, all vectorised over all points:
 
 1. Slices choose the bones. Each slice votes for the deforming bones nearest its
    centre (every bone within VOTE slice radii of the nearest one, smoothly less); a
@@ -12,11 +12,15 @@ Two steps, both vectorised over all points:
    under MIN_WEIGHT and are dropped.
 2. The point's own place sets the shares: full weight for the candidate it lies
    alongside, falling linearly to zero `blend` of its slice radius past that bone's end
-   (`_blend_along`; of NEAREST_BONE x its distance to the bone where that is less).
+   (`_blend_along`; of NEAREST_BONE x its distance to the bone where that is less),
+   scaled down for a candidate with a small share of the point's votes (VOTE_SHARE).
    Across a joint of a tube the weights cross over within `blend` r either side of the
-   joint plane, exactly, whatever the tilt of the slices: points
-   farther than that move rigidly with their bone, and a 60 degree bend folds without
-   tearing (tests/blender/test_rig.py measures both, and the ±15% bone distance).
+   joint plane, exactly, whatever the tilt of the slices: points farther than that move
+   rigidly with their bone.
+3. The weights are averaged over each point's 8 nearest, twice (`_smoothed`), so that
+   where the candidates change from one point to the next (their slices differ) the skin
+   folds instead of creasing. A 60 degree bend is rigid beyond one radius and folds
+   without tearing (tests/blender/test_rig.py measures both, and the ±15% bone distance).
 
 Binding needs only the stored slices and the current bones, never the skeleton nodes, so
 "Rebind" after an artist has moved, added or deleted bones is the same call with the new
@@ -31,11 +35,19 @@ import numpy as np
 
 from .bones import Bones
 from .errors import SliceRigError
+from .neighbours import Grid
 
 INFLUENCES = 4  # per point; what glTF and game engines accept
 BLEND = 0.4  # half-width of the blend across a joint, in the point's mean slice radius
 VOTE = 1.2  # a slice nominates every bone within this many of its radii of the nearest one
 NEAREST_BONE = 1.5  # ... or over this many times the point's distance to its nearest candidate, if less
+# A candidate's share falls to 0 where it has under 15% of the point's slice votes (full
+# from 30%): the belly behind a leg's first bone, which runs inside the torso from the
+# spine junction, lies as near that bone as the spine, and the few junction slices that
+# nominate the leg there would give it half the belly (0.76 r off rigid in a leg swing).
+VOTE_SHARE = (0.15, 0.3)
+SMOOTH_PASSES = 2  # the weights are then averaged over each point and its 8 nearest, twice:
+SMOOTH_NEIGHBOURS = 8  # where the candidates change from point to point the skin would crease
 MIN_WEIGHT = 0.03  # smaller shares are dropped (as Clean Vertex Group Weights would): they only
 # clutter the vertex groups, and a stray share from a slice across two legs would drag a point
 _CHUNK = 1 << 22  # elements of the largest temporary (rows x bones)
@@ -96,8 +108,13 @@ def bind_weights(points: np.ndarray, point_ptr: np.ndarray, point_idx: np.ndarra
     step = max(1, _CHUNK // (3 * INFLUENCES))
     for first in range(0, len(voted), step):
         rows = voted[first:first + step]
-        out_weight[rows] = _blend_along(p[rows], head, tail, out_bone[rows], out_weight[rows] > 0,
-                                        own_radius[rows], blend)
+        votes = out_weight[rows]
+        w = _blend_along(p[rows], head, tail, out_bone[rows], votes > 0, own_radius[rows], blend)
+        # a candidate only a few of the point's slices voted for gets a smaller share
+        lo, hi = VOTE_SHARE
+        ramped = w * np.clip((votes - lo) / (hi - lo), 0.0, 1.0)
+        w = np.where(ramped.sum(axis=1, keepdims=True) > 0, ramped, w)
+        out_weight[rows] = w / w.sum(axis=1, keepdims=True)
 
     # points that no slice reached (or whose votes vanished) take the nearest bone whole
     lonely = np.setdiff1d(np.arange(n), voted)
@@ -108,6 +125,7 @@ def bind_weights(points: np.ndarray, point_ptr: np.ndarray, point_idx: np.ndarra
         out_weight[rows] = 0.0
         out_weight[rows, 0] = 1.0
 
+    out_bone, out_weight = _smoothed(p, out_bone, out_weight, b)
     out_weight[out_weight < MIN_WEIGHT] = 0.0
     out_weight /= out_weight.sum(axis=1, keepdims=True)
     out_bone = np.where(out_weight > 0, out_bone, out_bone[:, :1])
@@ -143,6 +161,28 @@ def _blend_along(p, head, tail, cand, valid, radius, blend) -> np.ndarray:
     x = np.clip((excess - excess.min(axis=1, keepdims=True)) / np.maximum(width, 1e-300)[:, None], 0.0, 1.0)
     w = np.where(valid, 1.0 - x, 0.0)
     return w / w.sum(axis=1, keepdims=True)
+
+
+def _smoothed(p: np.ndarray, bone: np.ndarray, weight: np.ndarray, n_bones: int) -> tuple[np.ndarray, np.ndarray]:
+    """The weights averaged SMOOTH_PASSES times over each point and its SMOOTH_NEIGHBOURS
+    nearest (the best 4 bones kept, renormalised)."""
+    n = len(p)
+    if n <= SMOOTH_NEIGHBOURS or SMOOTH_PASSES == 0:
+        return bone, weight
+    cell = max(float(np.ptp(p, axis=0).max()) / 200.0, 1e-12)
+    nb = Grid(p, cell).knn(p, SMOOTH_NEIGHBOURS + 1)[0]
+    rows_per_chunk = max(1, _CHUNK // max(n_bones, nb.shape[1] * INFLUENCES))
+    for _ in range(SMOOTH_PASSES):
+        new_bone, new_weight = np.empty_like(bone), np.empty_like(weight)
+        for start in range(0, n, rows_per_chunk):
+            stop = min(n, start + rows_per_chunk)
+            m = stop - start
+            near = nb[start:stop]
+            key = np.arange(m)[:, None, None] * n_bones + bone[near]  # (m, k, 4)
+            tally = np.bincount(key.ravel(), weights=weight[near].ravel(), minlength=m * n_bones)
+            new_bone[start:stop], new_weight[start:stop] = _top(tally.reshape(m, n_bones))
+        bone, weight = new_bone, new_weight
+    return bone, weight
 
 
 def segment_distance(p: np.ndarray, head: np.ndarray, tail: np.ndarray) -> np.ndarray:

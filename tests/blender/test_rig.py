@@ -77,15 +77,23 @@ def subtree(bone) -> set[str]:
     return {bone.name} | {b.name for b in bone.children_recursive}
 
 
-def nearest_bone(points: np.ndarray, arm) -> np.ndarray:
-    """Index into arm.data.bones of the nearest deforming bone of each point."""
+def own_bone(points: np.ndarray, obj, arm) -> np.ndarray:
+    """Index into arm.data.bones of the deforming bone whose tube each point lies on: the
+    least distance to the bone's segment less the bone's radius (the skeleton radius nearest
+    the bone's middle). By distance to the axis alone, the belly behind a leg's first bone,
+    which runs inside the torso from the spine junction to the leg's top, belongs to that
+    bone (0.109 from it, 0.110 from the spine), though it lies on the torso's surface."""
     m = np.array(arm.matrix_world)
     deform = np.array([b.use_deform for b in arm.data.bones])
     h = np.array([b.head_local for b in arm.data.bones]) @ m[:3, :3].T + m[:3, 3]
     t = np.array([b.tail_local for b in arm.data.bones]) @ m[:3, :3].T + m[:3, 3]
+    nodes = np.asarray(obj.slice_rig["nodes"]).reshape(-1, 3)
+    node_r = np.asarray(obj.slice_rig["radius"])
+    mid = 0.5 * (h + t)
+    radius = node_r[np.argmin(np.linalg.norm(mid[:, None] - nodes[None], axis=2), axis=1)]
     d = t - h
     u = np.clip(np.einsum("bk,nbk->nb", d, points[:, None] - h[None]) / np.einsum("bk,bk->b", d, d), 0, 1)
-    dist = np.linalg.norm(points[:, None] - (h[None] + u[..., None] * d[None]), axis=2)
+    dist = np.linalg.norm(points[:, None] - (h[None] + u[..., None] * d[None]), axis=2) - radius[None]
     dist[:, ~deform] = np.inf
     return np.argmin(dist, axis=1)
 
@@ -173,7 +181,7 @@ def bend_report(obj, arm, bone_name: str, reach: float = 1.0) -> dict:
     expected = rest @ d[:3, :3].T + d[:3, 3]
 
     names = np.array([b.name for b in arm.data.bones])
-    moving = np.isin(names[nearest_bone(rest, arm)], sorted(subtree(bone)))
+    moving = np.isin(names[own_bone(rest, obj, arm)], sorted(subtree(bone)))
     rel = rest - joint
     along = rel @ axis
     across = np.linalg.norm(rel - along[:, None] * axis, axis=1)
@@ -285,17 +293,11 @@ def test_each_leg_of_the_four_legged_animal_bends_at_the_knee(quadruped, leg):
     assert_bends_well(bend_report(obj, arm, chain[len(chain) // 2]))
 
 
-# A leg's first bone runs inside the torso, from the spine junction to the leg's top: the
-# torso slices are the ones nearest it, and the belly behind the leg is as far from it as
-# from the spine (0.109 vs 0.110 at the front legs), so swinging it 60 degrees smears the
-# belly between the two. Measured (bpy 4.5, 20k points): front legs 0.76 / 0.66 r off rigid,
-# hind legs 0.25 / 0.28 r and 3.10x / 3.08x stretch. Until then a single leg passed here by
-# luck of which foot was lowest (it changed with the skeleton), so all four are listed.
-ROOT_SWING = pytest.mark.xfail(strict=True, reason="leg-root bone inside the torso: the belly blends "
-                               "between it and the spine (see the comment above)")
-
-
-@pytest.mark.parametrize("leg", [pytest.param(leg, marks=ROOT_SWING) for leg in LEGS])
+# A leg's first bone runs inside the torso, from the spine junction to the leg's top, so
+# swinging it is the hardest bend here: the belly behind the leg is as near that bone as
+# the spine, and only the few junction slices vote for the leg there (see core/weights.py,
+# VOTE_SHARE). Until session 5 one leg was tested, the one whose foot happened to be lowest.
+@pytest.mark.parametrize("leg", LEGS)
 def test_each_leg_of_the_four_legged_animal_swings_from_its_root(quadruped, leg):
     obj, arm = quadruped
     assert_bends_well(bend_report(obj, arm, _legs(arm)[leg][0]))
