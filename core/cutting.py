@@ -4,8 +4,8 @@ For a seed P with normal n, candidate planes pass through P and are slabs of thi
 Sweep 1 rotates a plane that contains the normal line about n in steps of θ over 180°;
 sweep 2 tilts the winner about n × n' in steps of θ, staying clear of the tangent plane.
 The "size" of a slice is the mean distance from its centre to its points, and the
-smallest slice wins; in the tilt sweep the size is weighed by how much the plane tilts
-against the surface (see TILT). Candidates come from a ball of radius ρ around P; a slice
+smallest slice wins, its size weighed by how much the plane tilts against the surface
+(see TILT). Candidates come from a ball of radius ρ around P; a slice
 that reaches the rim of the ball is not "closed" and the caller retries it with a larger
 ball.
 """
@@ -28,10 +28,11 @@ SECOND_GAP = 60.0  # degrees: a ring has at most one gap wider than this around 
 # ... or than SPARSE_GAP times the mean gap (360 / members): 8 points round a sparse tail's
 # ring leave second gaps of 70-100 degrees by chance; two parts joined leave two of ~180
 SPARSE_GAP = 2.0
-# In the tilt sweep a slice's size counts 1 + TILT x its members' mean cos^2 against the plane
+# In both sweeps a slice's size counts 1 + TILT x its members' mean cos^2 against the plane
 # normal (0 across a tube, sin^2(t)/2 tilted by t). By size alone, at a bulge (a vase's
 # belly, a torso's) tilting toward the narrower side always wins, so no centre ever lands
-# on the bulge and the skeleton cuts the corner (the vase: 0.070 r off centre, 0.010 with it).
+# on the bulge and the skeleton cuts the corner (the vase: 0.070 r off centre, 0.010 with it);
+# in sweep 1 too, a plane across a leg no longer loses to one leaning on the leg beside it.
 TILT = 1.0
 TOP = 4  # planes per sweep whose size is evaluated exactly
 _BUDGET = 1_500_000  # seeds x candidates x planes per batch: bounds temporary memory
@@ -97,9 +98,9 @@ def _features(q: np.ndarray, qn: np.ndarray, rim: np.ndarray, border: np.ndarray
 
 
 def _best_plane(q: np.ndarray, qn: np.ndarray, n: np.ndarray, mask: np.ndarray, feats: np.ndarray,
-                planes: np.ndarray, half: float, tilt_weight: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                planes: np.ndarray, half: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The smallest slice of each seed's sweep, by the paper's size: the mean distance
-    from the slice centre to its points, times 1 + `tilt_weight` x the members' mean
+    from the slice centre to its points, times 1 + TILT x the members' mean
     squared cosine against the plane normal.
 
     A slice that touches a rim point (near the edge of the search ball) or a border
@@ -141,7 +142,7 @@ def _best_plane(q: np.ndarray, qn: np.ndarray, n: np.ndarray, mask: np.ndarray, 
     # rings compete among themselves: the circle fit still finds their centre
     whole = candidate & ~border_cut
     candidate = np.where(whole.any(axis=1, keepdims=True), whole, candidate)
-    tilt = 1.0 + tilt_weight * cos2
+    tilt = 1.0 + TILT * cos2
     top = np.argpartition(np.where(candidate, rms * tilt, np.inf), TOP - 1, axis=1)[:, :TOP]  # (B,T)
     # exact size and facing of the TOP planes
     pt = planes[b, top]  # (B,T,3)
@@ -311,10 +312,10 @@ def optimal_cuts(
         u, v = _frame(n)
         feats = _features(q, qn, rim, on_border)
         planes1 = np.cos(alphas)[None, :, None] * u[:, None] + np.sin(alphas)[None, :, None] * v[:, None]
-        i1, clear1, small1 = _best_plane(q, qn, n.astype(np.float32), mask, feats, planes1.astype(np.float32), half, 0.0)
+        i1, clear1, small1 = _best_plane(q, qn, n.astype(np.float32), mask, feats, planes1.astype(np.float32), half)
         best1 = planes1[np.arange(hi - lo), np.maximum(i1, 0)]
         planes2 = np.cos(phis)[None, :, None] * best1[:, None] + np.sin(phis)[None, :, None] * n[:, None]
-        i2, clear2, small2 = _best_plane(q, qn, n.astype(np.float32), mask, feats, planes2.astype(np.float32), half, TILT)
+        i2, clear2, small2 = _best_plane(q, qn, n.astype(np.float32), mask, feats, planes2.astype(np.float32), half)
         m = planes2[np.arange(hi - lo), np.maximum(i2, 0)]
 
         # the winning slice, reduced to the part connected to the seed
