@@ -165,7 +165,7 @@ def test_every_point_is_in_a_slice(shape, tube, y_branch, legs):
     assert per_point.min() >= 1, f"{int((per_point == 0).sum())} points are in no slice"
 
 
-@pytest.mark.xfail(strict=True, reason="known defect (issue 2 note): with legs 1.25 radii apart, 9 of 494 "
+@pytest.mark.xfail(strict=True, reason="known defect (issue 2 note): with legs 1.25 radii apart, 9 of 549 "
                    "slices (2%) hold points of both legs, such as torso rings whose slab runs down into both "
                    "legs' tops")
 def test_two_parallel_legs_never_share_a_slice(legs):
