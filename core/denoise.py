@@ -1,14 +1,14 @@
-"""Scan noise: measured on the finest level, and averaged out before any plane is cut.
+"""Scan noise: measured, and averaged out before any plane is cut.
 
 A clean surface is flat at the scale of its sampling: the 8 nearest points of a point
 lie in a plane to within a few hundredths of the point spacing. Scanner noise spreads
-them into a shell: measured on the benchmark's 1%-of-the-diagonal noise, the shell is 0.55
-to 0.8 spacings thick (clean shapes: 0.02 to 0.05; real meshes 0.15 to 0.3, and the noisy
-horse of the contraction paper 0.56). On such a shell every local normal is a guess
-and the gap between two legs fills with strays, so a noisy cloud's positions are
-replaced by the mean of their 24 nearest before the pyramid is built (a tube shrinks by
-some R^2 / 4r there, which moves no centre). The points' indices stay as they are: only
-the positions the planes are evaluated on change.
+them into a shell. Measured on a 20k-point subset (median RMS distance from the plane,
+in spacings): the benchmark's 1%-of-the-diagonal noise 0.58, clean shapes 0.02 to 0.07,
+real meshes 0.07 to 0.26, the noisy horse of the contraction paper 0.56. On such a shell
+every local normal is a guess and the gap between two legs fills with strays, so a noisy
+cloud's positions are replaced by the mean of their 24 nearest before the pyramid is
+built (a tube shrinks by some R^2 / 4r there, which moves no centre). The points' indices
+stay as they are: only the positions the planes are evaluated on change.
 """
 
 from __future__ import annotations

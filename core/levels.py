@@ -40,19 +40,18 @@ def sample_spacing(points: np.ndarray, rng: np.random.Generator) -> float:
 
 
 def build_levels(points: np.ndarray, max_points: int, neighbours: int,
-                 rng: np.random.Generator) -> tuple[list[Level], np.ndarray, float]:
-    """Levels from fine to coarse, the level-0 voxel of every input point, and the
-    scan's noise (see denoise: above NOISY, the level-0 positions are averaged)."""
+                 rng: np.random.Generator) -> tuple[list[Level], np.ndarray]:
+    """Levels from fine to coarse and the level-0 point of every input point. A noisy
+    scan (see denoise: thicker than NOISY) gets an averaged level 0."""
     spacing = sample_spacing(points, rng) * 0.9
     sub = subset(points, rng)
     sub_spacing = sample_spacing(sub, rng) if len(sub) < len(points) else spacing / 0.9
-    noise = thickness(sub, sub_spacing, rng)
     while voxel_count(points, spacing) > max_points:
         spacing *= 1.25
     reps, voxel = voxel_reps(points, spacing)
     base_pts = points[reps]
-    if noise > NOISY:
-        base_pts, spacing, voxel = _denoised_base(points, reps, voxel, sub, sub_spacing, max_points, rng)
+    if thickness(sub, sub_spacing, rng) > NOISY:
+        base_pts, spacing, voxel = _denoised_base(points, reps, voxel, sub, sub_spacing, max_points)
     levels: list[Level] = []
     current = np.arange(len(base_pts))
     owner = np.arange(len(base_pts))
@@ -68,11 +67,11 @@ def build_levels(points: np.ndarray, max_points: int, neighbours: int,
         current = current[keep]
         owner = cell[owner]  # voxel v's representative is point v of the next level
         h *= 2.0
-    return levels, voxel, noise
+    return levels, voxel
 
 
 def _denoised_base(points: np.ndarray, reps: np.ndarray, voxel: np.ndarray, sub: np.ndarray, sub_spacing: float,
-                   max_points: int, rng: np.random.Generator) -> tuple[np.ndarray, float, np.ndarray]:
+                   max_points: int) -> tuple[np.ndarray, float, np.ndarray]:
     """Level 0 of a noisy cloud: the averaged subset, voxelised at the subset's sampling,
     and the level-0 point of every input point: the one nearest its voxel's averaged
     representative. A noisy shell fills more voxels than its surface, so voxelising the

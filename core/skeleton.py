@@ -111,7 +111,7 @@ def extract_skeleton(points: np.ndarray, normals: np.ndarray | None = None,
 
     rng = np.random.default_rng(seed)
     report(0.0, "indexing points")
-    levels, voxel, noise = build_levels(p, params.max_points, params.neighbours, rng)
+    levels, voxel = build_levels(p, params.max_points, params.neighbours, rng)
     check()
     slices = find_slices(levels, params, report, check)
     spacing = np.array([lv.spacing for lv in levels])
