@@ -35,6 +35,7 @@ import numpy as np
 
 from .bones import Bones
 from .errors import SliceRigError
+from .levels import sample_spacing
 from .neighbours import Grid
 
 INFLUENCES = 4  # per point; what glTF and game engines accept
@@ -48,6 +49,7 @@ NEAREST_BONE = 1.5  # ... or over this many times the point's distance to its ne
 VOTE_SHARE = (0.15, 0.3)
 SMOOTH_PASSES = 2  # the weights are then averaged over each point and its 8 nearest, twice:
 SMOOTH_NEIGHBOURS = 8  # where the candidates change from point to point the skin would crease
+SMOOTH_POINTS = 50_000  # ... on a random sample of at most this many points
 MIN_WEIGHT = 0.03  # smaller shares are dropped (as Clean Vertex Group Weights would): they only
 # clutter the vertex groups, and a stray share from a slice across two legs would drag a point
 _CHUNK = 1 << 22  # elements of the largest temporary (rows x bones)
@@ -164,25 +166,40 @@ def _blend_along(p, head, tail, cand, valid, radius, blend) -> np.ndarray:
 
 
 def _smoothed(p: np.ndarray, bone: np.ndarray, weight: np.ndarray, n_bones: int) -> tuple[np.ndarray, np.ndarray]:
-    """The weights averaged SMOOTH_PASSES times over each point and its SMOOTH_NEIGHBOURS
-    nearest (the best 4 bones kept, renormalised)."""
+    """The weights blurred at the scale of a SMOOTH_POINTS sample: on a random sample of
+    that many points (all of them when fewer), averaged SMOOTH_PASSES times over each
+    sample point and its SMOOTH_NEIGHBOURS nearest (the best 4 bones kept,
+    renormalised); a point outside the sample takes its nearest sample point's. At a
+    million points a neighbour search over every point would take most of a minute;
+    over the sample, a few seconds."""
     n = len(p)
-    if n <= SMOOTH_NEIGHBOURS or SMOOTH_PASSES == 0:
+    if n <= SMOOTH_NEIGHBOURS:
         return bone, weight
-    cell = max(float(np.ptp(p, axis=0).max()) / 200.0, 1e-12)
-    nb = Grid(p, cell).knn(p, SMOOTH_NEIGHBOURS + 1)[0]
-    rows_per_chunk = max(1, _CHUNK // max(n_bones, nb.shape[1] * INFLUENCES))
+    rng = np.random.default_rng(0)
+    sample = np.arange(n) if n <= SMOOTH_POINTS else np.sort(rng.choice(n, SMOOTH_POINTS, replace=False))
+    grid = Grid(p[sample], max(2.0 * sample_spacing(p[sample], rng), 1e-12))
+    nb = grid.knn(p[sample], SMOOTH_NEIGHBOURS + 1)[0]
+    s_bone, s_weight = bone[sample], weight[sample]
     for _ in range(SMOOTH_PASSES):
-        new_bone, new_weight = np.empty_like(bone), np.empty_like(weight)
-        for start in range(0, n, rows_per_chunk):
-            stop = min(n, start + rows_per_chunk)
-            m = stop - start
-            near = nb[start:stop]
-            key = np.arange(m)[:, None, None] * n_bones + bone[near]  # (m, k, 4)
-            tally = np.bincount(key.ravel(), weights=weight[near].ravel(), minlength=m * n_bones)
-            new_bone[start:stop], new_weight[start:stop] = _top(tally.reshape(m, n_bones))
-        bone, weight = new_bone, new_weight
-    return bone, weight
+        s_bone, s_weight = _mean_of(s_bone, s_weight, nb, n_bones)
+    if len(sample) == n:
+        return s_bone, s_weight
+    near = grid.knn(p, 1)[0][:, 0]
+    return s_bone[near], s_weight[near]
+
+
+def _mean_of(bone: np.ndarray, weight: np.ndarray, nb: np.ndarray, n_bones: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per row, the best 4 bones of the summed weights of its neighbours `nb` (rows of
+    `bone` / `weight`, (m,4) each)."""
+    m = len(bone)
+    out_bone, out_weight = np.empty((m, INFLUENCES), np.int64), np.empty((m, INFLUENCES))
+    rows_per_chunk = max(1, _CHUNK // max(n_bones, nb.shape[1] * INFLUENCES))
+    for start in range(0, m, rows_per_chunk):
+        stop = min(m, start + rows_per_chunk)
+        key = np.arange(stop - start)[:, None, None] * n_bones + bone[nb[start:stop]]
+        tally = np.bincount(key.ravel(), weights=weight[nb[start:stop]].ravel(), minlength=(stop - start) * n_bones)
+        out_bone[start:stop], out_weight[start:stop] = _top(tally.reshape(stop - start, n_bones))
+    return out_bone, out_weight
 
 
 def segment_distance(p: np.ndarray, head: np.ndarray, tail: np.ndarray) -> np.ndarray:
