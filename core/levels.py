@@ -79,11 +79,12 @@ def _denoised_base(points: np.ndarray, reps: np.ndarray, voxel: np.ndarray, sub:
     of the surface (at a million points) and leave gaps beside them. The spacing stays the
     raw subset's: on the averaged surface the points lie closer, but at their own finer
     spacing the fifth of the noise that is left would be a spacing wide."""
-    smooth = averaged(sub, sub_spacing, sub)
+    both = averaged(sub, sub_spacing, np.vstack([sub, points[reps]]))  # one search for both
+    smooth, rep_smooth = both[: len(sub)], both[len(sub) :]
     spacing = sub_spacing * 0.9
     while voxel_count(smooth, spacing) > max_points:
         spacing *= 1.25
     keep, _ = voxel_reps(smooth, spacing)
     base_pts = smooth[keep]
-    nearest = Grid(base_pts, 2.0 * spacing).knn(averaged(sub, sub_spacing, points[reps]), 1)[0][:, 0]
+    nearest = Grid(base_pts, 2.0 * spacing).knn(rep_smooth, 1)[0][:, 0]
     return base_pts, spacing, nearest[voxel]

@@ -87,10 +87,7 @@ def own_bone(points: np.ndarray, obj, arm) -> np.ndarray:
     deform = np.array([b.use_deform for b in arm.data.bones])
     h = np.array([b.head_local for b in arm.data.bones]) @ m[:3, :3].T + m[:3, 3]
     t = np.array([b.tail_local for b in arm.data.bones]) @ m[:3, :3].T + m[:3, 3]
-    nodes = np.asarray(obj.slice_rig["nodes"]).reshape(-1, 3)
-    node_r = np.asarray(obj.slice_rig["radius"])
-    mid = 0.5 * (h + t)
-    radius = node_r[np.argmin(np.linalg.norm(mid[:, None] - nodes[None], axis=2), axis=1)]
+    radius = skeleton_radius(obj, 0.5 * (h + t))
     d = t - h
     u = np.clip(np.einsum("bk,nbk->nb", d, points[:, None] - h[None]) / np.einsum("bk,bk->b", d, d), 0, 1)
     dist = np.linalg.norm(points[:, None] - (h[None] + u[..., None] * d[None]), axis=2) - radius[None]
@@ -142,10 +139,11 @@ def bone_distance_kept(arm, rest: np.ndarray, posed: np.ndarray) -> float:
     return float(np.mean(np.abs(d_posed / np.maximum(d_rest, 1e-12) - 1.0) <= 0.15))
 
 
-def joint_radius(obj, joint: np.ndarray) -> float:
+def skeleton_radius(obj, at: np.ndarray) -> np.ndarray:
+    """The stored skeleton's radius at the node nearest each of the points `at` (k,3)."""
     nodes = np.asarray(obj.slice_rig["nodes"]).reshape(-1, 3)
     radius = np.asarray(obj.slice_rig["radius"])
-    return float(radius[np.argmin(np.linalg.norm(nodes - joint, axis=1))])
+    return radius[np.argmin(np.linalg.norm(np.atleast_2d(at)[:, None] - nodes[None], axis=2), axis=1)]
 
 
 # ---------------------------------------------------------------------------------- tests
@@ -173,7 +171,7 @@ def bend_report(obj, arm, bone_name: str, reach: float = 1.0) -> dict:
     joint = m[:3, :3] @ np.array(bone.head_local) + m[:3, 3]
     axis = m[:3, :3] @ np.array(bone.tail_local - bone.head_local)
     axis /= np.linalg.norm(axis)
-    r = joint_radius(obj, joint)
+    r = float(skeleton_radius(obj, joint)[0])
 
     bend(arm, bone_name)
     posed = world_vertices(obj, evaluated=True)
