@@ -21,6 +21,7 @@ from .sampling import voxel_keys
 TIP_BAND = 0.5  # a tip is the middle of the points within this many radii of the shape's end
 RECENTRE = 0.5  # a chain point moves to the median centre of the slices within this many radii
 ACROSS = 0.8  # ... that run across the chain there (|cos| of plane normal and chain tangent)
+THICKER = 2.0  # an end bridges to a node within 4 of its own radii plus this many of the node's
 
 
 @dataclass(frozen=True)
@@ -119,9 +120,9 @@ def _near_pairs(pos: np.ndarray, rad: np.ndarray, axis: np.ndarray) -> np.ndarra
 def _end_bridges(pos: np.ndarray, rad: np.ndarray, axis: np.ndarray, edges: np.ndarray,
                  reach: float = 4.0) -> np.ndarray:
     """Pairs (end, node of another part) where a chain's end, carried on along its own
-    direction, meets another part within `reach` of its radii (plus the radius of the node
-    it meets, which lies that far inside its own part's surface), or twice that when it
-    meets an end that points back at it: the chain stopped at a gap in the scan (a hole
+    direction, meets another part within `reach` of its radii (plus THICKER radii of the
+    node it meets, which lies one radius inside its own part's surface), or twice that
+    when it meets an end that points back at it: the chain stopped at a gap in the scan (a hole
     at the fork of a Y, a thin tail's sparse stretch) and the part beyond continues it.
     Only an end that runs along its own tube's axis (its slices' normals) carries on: a tip
     curled sideways by its last slices points at whatever lies beside it."""
@@ -142,14 +143,15 @@ def _end_bridges(pos: np.ndarray, rad: np.ndarray, axis: np.ndarray, edges: np.n
     for a in ends:
         if abs(out_dir[a] @ axis[a]) < 0.5:
             continue
-        idx = grid.radius(pos[a][None], max(2.0 * reach * rad[a], reach * rad[a] + float(rad.max())))[1]
+        idx = grid.radius(pos[a][None], max(2.0 * reach * rad[a], reach * rad[a] + THICKER * float(rad.max())))[1]
         idx = idx[part[idx] != part[a]]
         d = pos[idx] - pos[a]
         dist = np.linalg.norm(d, axis=1)
         ahead = d @ out_dir[a] > 0.7 * dist
         facing = -np.einsum("ij,ij->i", d, out_dir[idx]) > 0.5 * dist
-        # a node of a thicker part lies its own radius inside that part's surface
-        ok = ahead & ((dist <= reach * rad[a] + rad[idx]) | (facing & (dist <= 2.0 * reach * rad[a])))
+        # a node of a thicker part lies its own radius inside that part's surface, and a
+        # limb's root has no slices for about as much again
+        ok = ahead & ((dist <= reach * rad[a] + THICKER * rad[idx]) | (facing & (dist <= 2.0 * reach * rad[a])))
         out += [(int(a), int(b)) for b in idx[ok]]
     return np.array(out, np.int64).reshape(-1, 2)
 
