@@ -21,7 +21,7 @@ from .sampling import voxel_keys
 TIP_BAND = 0.5  # a tip is the middle of the points within this many radii of the shape's end
 RECENTRE = 0.5  # a chain point moves to the median centre of the slices within this many radii
 ACROSS = 0.8  # ... that run across the chain there (|cos| of plane normal and chain tangent)
-THICKER = 2.0  # an end bridges to a node within 4 of its own radii plus this many of the node's
+THICKER = 2.0  # an end bridges to a node within 6 of its own radii plus this many of the node's
 
 
 @dataclass(frozen=True)
@@ -118,7 +118,7 @@ def _near_pairs(pos: np.ndarray, rad: np.ndarray, axis: np.ndarray) -> np.ndarra
 
 
 def _end_bridges(pos: np.ndarray, rad: np.ndarray, axis: np.ndarray, edges: np.ndarray,
-                 reach: float = 4.0) -> np.ndarray:
+                 reach: float = 6.0) -> np.ndarray:
     """Pairs (end, node of another part) where a chain's end, carried on along its own
     direction, meets another part within `reach` of its radii (plus THICKER radii of the
     node it meets, which lies one radius inside its own part's surface), or twice that
