@@ -40,9 +40,9 @@ def sample_spacing(points: np.ndarray, rng: np.random.Generator) -> float:
 
 
 def build_levels(points: np.ndarray, max_points: int, neighbours: int,
-                 rng: np.random.Generator) -> tuple[list[Level], np.ndarray]:
-    """Levels from fine to coarse and the level-0 point of every input point. A noisy
-    scan (see denoise: thicker than NOISY) gets an averaged level 0."""
+                 rng: np.random.Generator) -> tuple[list[Level], np.ndarray, bool]:
+    """Levels from fine to coarse, the level-0 point of every input point, and whether the
+    scan was noisy (see denoise: thicker than NOISY), which gives it an averaged level 0."""
     spacing = sample_spacing(points, rng) * 0.9
     sub = subset(points, rng)
     sub_spacing = sample_spacing(sub, rng) if len(sub) < len(points) else spacing / 0.9
@@ -50,7 +50,8 @@ def build_levels(points: np.ndarray, max_points: int, neighbours: int,
         spacing *= 1.25
     reps, voxel = voxel_reps(points, spacing)
     base_pts = points[reps]
-    if thickness(sub, sub_spacing, rng) > NOISY:
+    noisy = thickness(sub, sub_spacing, rng) > NOISY
+    if noisy:
         base_pts, spacing, voxel = _denoised_base(points, reps, voxel, sub, sub_spacing, max_points)
     levels: list[Level] = []
     current = np.arange(len(base_pts))
@@ -67,7 +68,7 @@ def build_levels(points: np.ndarray, max_points: int, neighbours: int,
         current = current[keep]
         owner = cell[owner]  # voxel v's representative is point v of the next level
         h *= 2.0
-    return levels, voxel
+    return levels, voxel, noisy
 
 
 def _denoised_base(points: np.ndarray, reps: np.ndarray, voxel: np.ndarray, sub: np.ndarray, sub_spacing: float,

@@ -40,6 +40,7 @@ class Skeleton:
     point_ptr: np.ndarray  # (N+1,) slices of point i: point_idx[point_ptr[i]:point_ptr[i+1]]
     point_idx: np.ndarray  # slice indices
     seconds: float
+    noisy: bool  # the scan measured noisy: its positions were averaged before cutting (core/denoise.py)
 
     @property
     def junctions(self) -> int:
@@ -111,7 +112,7 @@ def extract_skeleton(points: np.ndarray, normals: np.ndarray | None = None,
 
     rng = np.random.default_rng(seed)
     report(0.0, "indexing points")
-    levels, voxel = build_levels(p, params.max_points, params.neighbours, rng)
+    levels, voxel, noisy = build_levels(p, params.max_points, params.neighbours, rng)
     check()
     slices = find_slices(levels, params, report, check)
     spacing = np.array([lv.spacing for lv in levels])
@@ -131,7 +132,7 @@ def extract_skeleton(points: np.ndarray, normals: np.ndarray | None = None,
     report(1.0, "done")
     return Skeleton(tree.nodes, tree.edges, tree.radius, axis, slices.centre, slices.normal,
                     slices.radius, slice_node, slice_ptr, slice_idx, point_ptr, point_idx,
-                    time.perf_counter() - start)
+                    time.perf_counter() - start, noisy)
 
 
 def _expand_members(ptr: np.ndarray, idx: np.ndarray, voxel: np.ndarray, n_vox: int):

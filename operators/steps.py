@@ -121,6 +121,7 @@ class Outcome:
     junctions: int | None = None
     bones: int | None = None
     unweighted: int | None = None
+    noisy: bool = False
     seconds: float = 0.0
     note: str = ""
     started: float = field(default_factory=time.perf_counter, repr=False)
@@ -128,7 +129,7 @@ class Outcome:
     def line(self) -> str:
         if self.note:
             return f"{self.name}: {self.note}"
-        parts = [f"{self.points} points"]
+        parts = [f"{self.points} points" + (" (noisy: positions averaged before cutting)" if self.noisy else "")]
         if self.nodes is not None:
             parts.append(f"{self.nodes} skeleton nodes, {self.junctions} junctions")
         if self.bones is not None:
@@ -230,6 +231,7 @@ class Job:
                 raise _named(scan.name, ex) from None
             sk = scan.skeleton
             scan.out.points, scan.out.nodes, scan.out.junctions = len(scan.points), len(sk.nodes), sk.junctions
+            scan.out.noisy = sk.noisy
             if self.rig:
                 scan.bones = _bones(scan.name, sk.nodes, sk.edges, sk.radius, self.bone_length)
                 scan.weights = _weights(scan.name, scan.points, sk, scan.bones)

@@ -127,6 +127,16 @@ def test_operators_are_registered_with_house_names(addon):
     assert bpy.types.VIEW3D_PT_slice_rig_main.bl_category == "Slice Rig"
 
 
+def test_extract_says_when_it_averaged_a_noisy_scan(addon, capfd):
+    noisy = cloud_object(make_sample("tube", "noise", 10000).points, "noisy")
+    clean = sample_object("tube", 3000, "clean")
+    for obj in (noisy, clean):
+        select_only(obj)
+        assert bpy.ops.object.slice_rig_extract() == {"FINISHED"}
+        out = capfd.readouterr().out
+        assert ("noisy: positions averaged before cutting" in out) == (obj is noisy), out
+
+
 def test_step_by_step_on_a_vertex_only_cloud(addon, capfd):
     obj = sample_object("y_branch", 3000)
     select_only(obj)

@@ -142,6 +142,18 @@ def test_y_has_one_junction_and_three_ends(y_branch):
     assert (sk.junctions, sk.ends, _parts(len(sk.nodes), sk.edges)) == (1, 3, 1)
 
 
+def test_a_noisy_tube_is_averaged_into_one_centred_chain(tube):
+    """1% of the diagonal of noise spreads the tube into a shell; averaged, it still gives
+    one chain near the axis, and the result says the scan was noisy (a clean one not)."""
+    noisy = make_sample("tube", "noise", N_POINTS, seed=1)
+    sk = extract_skeleton(noisy.points)
+    assert sk.noisy and not tube[1].noisy
+    assert (sk.junctions, sk.ends, _parts(len(sk.nodes), sk.edges)) == (0, 2, 1)
+    true_radius = float(noisy.truth.radius.mean())
+    off_axis = np.linalg.norm(sk.nodes[:, :2] - noisy.truth.nodes[0, :2], axis=1)
+    assert float(np.median(off_axis)) < 0.1 * true_radius
+
+
 @pytest.mark.parametrize("shape", ["tube", "y_branch"])
 def test_result_is_a_tree_with_consistent_arrays(shape, tube, y_branch):
     sample, sk = (tube[0], tube[1]) if shape == "tube" else y_branch
