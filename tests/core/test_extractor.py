@@ -148,6 +148,7 @@ def test_a_noisy_tube_is_averaged_into_one_centred_chain(tube):
     noisy = make_sample("tube", "noise", N_POINTS, seed=1)
     sk = extract_skeleton(noisy.points)
     assert sk.noisy and not tube[1].noisy
+    assert np.diff(sk.point_ptr).min() >= 1, "every input point is in a slice, averaged or not"
     assert (sk.junctions, sk.ends, _parts(len(sk.nodes), sk.edges)) == (0, 2, 1)
     true_radius = float(noisy.truth.radius.mean())
     off_axis = np.linalg.norm(sk.nodes[:, :2] - noisy.truth.nodes[0, :2], axis=1)
