@@ -43,9 +43,10 @@ def build_levels(points: np.ndarray, max_points: int, neighbours: int,
                  rng: np.random.Generator) -> tuple[list[Level], np.ndarray, bool]:
     """Levels from fine to coarse, the level-0 point of every input point, and whether the
     scan was noisy (see denoise: thicker than NOISY), which gives it an averaged level 0."""
-    spacing = sample_spacing(points, rng) * 0.9
+    raw_spacing = sample_spacing(points, rng)
+    spacing = raw_spacing * 0.9
     sub = subset(points, rng)
-    sub_spacing = sample_spacing(sub, rng) if len(sub) < len(points) else spacing / 0.9
+    sub_spacing = sample_spacing(sub, rng) if len(sub) < len(points) else raw_spacing
     while voxel_count(points, spacing) > max_points:
         spacing *= 1.25
     reps, voxel = voxel_reps(points, spacing)

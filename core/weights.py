@@ -17,9 +17,10 @@ Three steps, all vectorised over all points:
    Across a joint of a tube the weights cross over within `blend` r either side of the
    joint plane, exactly, whatever the tilt of the slices: points farther than that move
    rigidly with their bone.
-3. The weights are averaged over each point's 8 nearest, twice (`_smoothed`), so that
-   where the candidates change from one point to the next (their slices differ) the skin
-   folds instead of creasing. A 60 degree bend is rigid beyond one radius and folds
+3. The weights are averaged over each point's 8 nearest, twice (`_smoothed`; on a
+   sample of at most SMOOTH_POINTS, the rest taking their nearest sample point's), so
+   that where the candidates change from one point to the next (their slices differ) the
+   skin folds instead of creasing. A 60 degree bend is rigid beyond one radius and folds
    without tearing (tests/blender/test_rig.py measures both, and the ±15% bone distance).
 
 Binding needs only the stored slices and the current bones, never the skeleton nodes, so
