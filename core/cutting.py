@@ -72,7 +72,7 @@ class Cuts:
         return Cuts(**out)
 
 
-def _frame(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def frame(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Two unit vectors completing n to an orthonormal frame."""
     helper = np.zeros_like(n)
     helper[np.arange(len(n)), np.argmin(np.abs(n), axis=1)] = 1.0
@@ -309,7 +309,7 @@ def optimal_cuts(
         on_border[rows, cols] = border[sub_idx]
         rim = np.einsum("bkc,bkc->bk", q, q) > (0.9 * rho) ** 2
 
-        u, v = _frame(n)
+        u, v = frame(n)
         feats = _features(q, qn, rim, on_border)
         planes1 = np.cos(alphas)[None, :, None] * u[:, None] + np.sin(alphas)[None, :, None] * v[:, None]
         i1, clear1, small1 = _best_plane(q, qn, n.astype(np.float32), mask, feats, planes1.astype(np.float32), half)
@@ -329,7 +329,7 @@ def optimal_cuts(
         out["member_idx"].append(gi[in_grid])
         out["member_ptr"].append(in_grid.sum(axis=1))
         w = conn.astype(np.float64)
-        e1, e2 = _frame(m)
+        e1, e2 = frame(m)
         centre_rel = _centre(pts, w, e1, e2)
         dist_c = np.linalg.norm(pts - centre_rel[:, None], axis=2)
         count = conn.sum(axis=1)

@@ -16,7 +16,7 @@ from typing import Callable
 
 import numpy as np
 
-from .cutting import Cuts, optimal_cuts
+from .cutting import Cuts, frame, optimal_cuts
 from .errors import SliceRigError
 from .levels import Level
 from .neighbours import Grid, csr_rows, run_positions
@@ -31,6 +31,12 @@ _WIDEST_BALL = 24.0  # the radius estimate grows a ball up to this many spacings
 _COMPANY = 4  # other slice centres a skeleton point needs within half its radius
 _ALIKE = 0.3  # ... with a radius within this share of its own
 _COMPANY_SPACINGS = 1.5  # ... or within this many spacings of its level, if farther (a thin, sparse tail)
+# A slab through a torso where legs hang from it also runs down the legs' walls, connected
+# to its ring: spokes. Around the slice centre, a ring's points in any direction (one of
+# SECTORS) lie within SPOKE slice radii of the nearest one there; farther ones are cut off
+# (an oval of aspect 2 varies by 0.13 radii across a sector)
+SPOKE = 0.3
+SECTORS = 32
 
 
 @dataclass(frozen=True)
@@ -139,7 +145,8 @@ def find_slices(levels: list[Level], params: SkeletonParams,
     # neighbourhood is a line, and its spread across gives the radius instead
     r0 = np.minimum(r_coarse, _line_radius(coarse))[coarse.owner]
     # ... and no finer than the scan's own sampling there
-    want = np.maximum(_level_for(r0, levels), _sparse_level(levels))
+    sparse_of = _sparse_level(levels)
+    want = np.maximum(_level_for(r0, levels), sparse_of)
 
     # 2. seeds: the points of the finest level at least seed_spacing radii apart (and no
     # finer than the level their planes are evaluated on, the one that fits the radius)
@@ -170,7 +177,7 @@ def find_slices(levels: list[Level], params: SkeletonParams,
     if params.thickness is not None:
         half = np.maximum(half, params.thickness / 2.0)
     progress(0.72, "collecting slice members")
-    ptr, idx = _members(levels, cuts, level_of, half, check)
+    ptr, idx = _members(levels, cuts, level_of, half, sparse_of, check)
     return Slices(cuts.centre, cuts.normal, cuts.radius, level_of, ptr, idx)
 
 
@@ -235,22 +242,104 @@ def _base_pairs(levels: list[Level], level_of: np.ndarray, cuts: Cuts, chunk: in
             yield np.repeat(slice_rows[part], counts), cell_order[run_positions(cell_ptr[m], counts)]
 
 
-def _members(levels: list[Level], cuts: Cuts, level_of: np.ndarray, half: np.ndarray,
+def _sector(rel: np.ndarray, e1: np.ndarray, e2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each offset's sector around its slice centre (0..SECTORS-1) and its in-plane
+    distance; e1, e2 span each row's plane."""
+    x, y = np.einsum("kc,kc->k", rel, e1), np.einsum("kc,kc->k", rel, e2)
+    sec = ((np.arctan2(y, x) + np.pi) * (SECTORS / (2.0 * np.pi))).astype(np.int64)
+    return np.minimum(sec, SECTORS - 1), np.hypot(x, y)
+
+
+def _on_ring(rows: np.ndarray, sec: np.ndarray, dist: np.ndarray, radius: np.ndarray) -> np.ndarray:
+    """Which slice points (slice `rows`, sector, in-plane distance from the centre) lie on
+    their ring and not on a spoke: within SPOKE slice radii of the nearest point of their
+    sector."""
+    near = np.full((len(radius), SECTORS), np.inf, np.float32)
+    np.minimum.at(near, (rows, sec), dist)
+    return dist <= near[rows, sec] + SPOKE * radius[rows]
+
+
+def _components(pts: np.ndarray, mask: np.ndarray, link: float) -> np.ndarray:
+    """Per row, a label per point: the least index among the points it reaches in steps
+    shorter than `link` (padding: -1)."""
+    sq = np.einsum("bmc,bmc->bm", pts, pts)
+    d2 = sq[:, :, None] + sq[:, None, :] - 2.0 * np.matmul(pts, pts.transpose(0, 2, 1))
+    adj = (d2 < link * link) & mask[:, :, None] & mask[:, None, :]
+    big = pts.shape[1]
+    label = np.where(mask, np.arange(big)[None, :], big)
+    for _ in range(big):
+        new = np.where(adj, label[:, None, :], big).min(axis=2)
+        new = np.minimum(new, label)
+        if np.array_equal(new, label):
+            break
+        label = new
+    return np.where(mask, label, -1)
+
+
+def _unbridged(levels: list[Level], rows: np.ndarray, idx: np.ndarray, check_on: np.ndarray) -> np.ndarray:
+    """Which (slice, level-0 point) pairs lie in their slice's largest connected part on
+    the level `check_on` of the slice (-1: none). A slice cut on a level coarser than its
+    ring needs (a seed retried with a larger ball) has links as long as the air between
+    two legs; one level that fits the ring tells them apart."""
+    keep = np.ones(len(rows), bool)
+    for f in np.unique(check_on[check_on >= 0]):
+        sel = np.flatnonzero(check_on[rows] == f)
+        lvl = levels[f]
+        key, inv = np.unique(rows[sel] * len(lvl.points) + lvl.owner[idx[sel]], return_inverse=True)
+        srow, srep = key // len(lvl.points), key % len(lvl.points)
+        first = np.flatnonzero(np.r_[True, srow[1:] != srow[:-1]])
+        counts = np.diff(np.r_[first, len(srow)])
+        in_main = np.zeros(len(key), bool)
+        order = np.argsort(counts, kind="stable")
+        for lo in range(0, len(order), 64):
+            part = order[lo : lo + 64]
+            m = int(counts[part].max())
+            col = np.arange(m)
+            mask = col[None, :] < counts[part][:, None]
+            at = np.where(mask, first[part][:, None] + col[None, :], 0)
+            pts = lvl.points[srep[at]] - lvl.points[srep[first[part]]][:, None]
+            label = _components(pts, mask, LINK * lvl.spacing)
+            size = np.stack([np.bincount(lb[lb >= 0], minlength=m) for lb in label])
+            main = np.argmax(size, axis=1)
+            in_main[at[mask]] = (label == main[:, None])[mask]
+        keep[sel] = in_main[inv]
+    return keep
+
+
+def _members(levels: list[Level], cuts: Cuts, level_of: np.ndarray, half: np.ndarray, sparse_of: np.ndarray,
              check: Callable[[], None]) -> tuple[np.ndarray, np.ndarray]:
     """Level-0 points of each slice: the level-0 points each of its members (on the level
-    it was cut on) stands for, within the slab (half-thickness `half`). Only the slice's
-    connected part counts, so a plane through two legs gives each leg its own slice. Every point
+    it was cut on) stands for, within the slab (half-thickness `half`) and on the ring (no
+    spokes, see SPOKE). Only the slice's connected part counts, so a plane through
+    two legs gives each leg its own slice. Every point
     ends up in at least one slice (fallback: a slice of its nearest covered neighbour)."""
     base = levels[0]
-    rows_all, idx_all = [], []
+    e1, e2 = frame(cuts.normal)
+    rows_all, idx_all, sec_all, dist_all = [], [], [], []
     for s, pts in _base_pairs(levels, level_of, cuts):
         check()
-        d = np.einsum("kc,kc->k", base.points[pts] - cuts.centre[s], cuts.normal[s])
-        keep = np.abs(d) <= half[s]
-        rows_all.append(s[keep])
-        idx_all.append(pts[keep])
+        rel = base.points[pts] - cuts.centre[s]
+        keep = np.abs(np.einsum("kc,kc->k", rel, cuts.normal[s])) <= half[s]
+        s, pts, rel = s[keep], pts[keep], rel[keep]
+        sec, dist = _sector(rel, e1[s], e2[s])
+        rows_all.append(s)
+        idx_all.append(pts)
+        sec_all.append(sec.astype(np.int8))
+        dist_all.append(dist.astype(np.float32))
     rows = np.concatenate(rows_all) if rows_all else np.zeros(0, np.int64)
     idx = np.concatenate(idx_all) if idx_all else np.zeros(0, np.int64)
+    if len(rows):
+        # ... connected on the level that fits the ring (not only the one it was cut on)
+        sparse = np.rint(np.bincount(rows, sparse_of[idx], len(cuts.centre))
+                         / np.maximum(np.bincount(rows, minlength=len(cuts.centre)), 1)).astype(np.int64)
+        fits = np.maximum(_level_for(cuts.radius, levels), sparse)
+        linked = _unbridged(levels, rows, idx, np.where(level_of > fits, fits, -1))
+        rows, idx = rows[linked], idx[linked]
+        sec_all = [np.concatenate(sec_all)[linked]]
+        dist_all = [np.concatenate(dist_all)[linked]]
+        # ... and on the ring: a slab through a torso also runs down the legs below it
+        ring = _on_ring(rows, np.concatenate(sec_all), np.concatenate(dist_all), cuts.radius.astype(np.float32))
+        rows, idx = rows[ring], idx[ring]
     covered = np.zeros(len(base.points), bool)
     covered[idx] = True
     lost = np.flatnonzero(~covered)
