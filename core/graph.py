@@ -263,7 +263,8 @@ def drop_specks(pos: np.ndarray, rad: np.ndarray, adj: list[set[int]], factor: f
 def place_junctions(pos: np.ndarray, rad: np.ndarray, adj: list[set[int]]) -> tuple[dict, dict]:
     """Move every junction to where its branches' axes meet. Returns {junction: R}, the
     reach (the widest branch's radius) within which its chains are re-routed, and
-    {(junction, first node of a branch): (point, direction)}, each branch's axis.
+    {(junction, first node of a branch): (point, direction, parent point, parent
+    direction)}, each branch's axis and that of the thickest other branch.
 
     Near a junction no slice is a clean cross-section, so the scattered centres there
     sag towards the thinner branches (the hip of an animal ends up at the top of the legs
@@ -305,21 +306,33 @@ def place_junctions(pos: np.ndarray, rad: np.ndarray, adj: list[set[int]]) -> tu
         if np.linalg.norm(x - pos[j]) <= 2.0 * big and miss <= 0.5 * big:
             pos[j] = x
             reach[j] = big
-            axes.update({key: (c, d) for key, (c, d, _) in lines.items()})
+            for key, (c, d, w) in lines.items():
+                # the branch leaves along the thickest other branch's axis (a leg turns
+                # down from the spine; a tail curving away from the torso's end does so
+                # where its axis meets the torso's, not above the hip)
+                parent = max((v for k, v in lines.items() if k != key), key=lambda v: v[2])
+                axes[key] = (c, d, parent[0], parent[1])
     return reach, axes
 
 
-def _join_axis(junction: np.ndarray, first: np.ndarray, axis: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray:
+def _join_axis(junction: np.ndarray, first: np.ndarray, axis: tuple[np.ndarray, ...] | None) -> np.ndarray:
     """Points strictly between a junction and a branch's first reliable node: a quadratic
-    Bezier whose control point is the junction's foot on the branch axis, so the chain
-    leaves the junction towards its own axis and meets it tangentially (a leg that hangs
-    beside a torso curves out of the hip instead of cutting the corner)."""
+    Bezier whose control point is the corner where the branch axis comes nearest its
+    parent's (the thickest other branch), so the chain leaves the junction along the
+    parent and meets its own axis tangentially: a leg that hangs beside a torso curves
+    out of the hip instead of cutting the corner, and a tail that curves down from the
+    torso's end leaves along the torso, not above it (its axis, fitted on the curve,
+    passes above the hip: 0.4 tail radii too high with the hip's foot on it)."""
     control = 0.5 * (junction + first)
     if axis is not None:
-        c, d = axis
-        foot = c + ((junction - c) @ d) * d
-        if np.linalg.norm(foot - junction) < np.linalg.norm(first - junction):
-            control = foot
+        c, d, pc, pd = axis
+        b, w = d @ pd, c - pc
+        if abs(b) < 0.99:  # the point of the branch axis nearest the parent's axis
+            corner = c + ((b * (pd @ w) - d @ w) / (1.0 - b * b)) * d
+        else:  # along it: the junction's foot on the branch axis
+            corner = c + ((junction - c) @ d) * d
+        if np.linalg.norm(corner - junction) < np.linalg.norm(first - junction):
+            control = corner
     t = np.linspace(0.0, 1.0, 10)[1:-1, None]
     return (1 - t) ** 2 * junction + 2 * t * (1 - t) * control + t * t * first
 
