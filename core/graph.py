@@ -409,15 +409,17 @@ def _smooth(p: np.ndarray, passes: int) -> np.ndarray:
 
 
 def _recentre(p: np.ndarray, r: np.ndarray, centres: np.ndarray, normals: np.ndarray, grid: Grid,
-              reach: float) -> np.ndarray:
-    """Inner chain points moved across the chain to the median of the centres of the slices
-    across it within `reach` radii: a node made of a few stray slices is a bump the
-    smoothing only spreads."""
+              reach: float, stay: np.ndarray) -> np.ndarray:
+    """Inner chain points (but those flagged `stay`) moved across the chain to the median
+    of the centres of the slices across it within `reach` radii: a node made of a few
+    stray slices is a bump the smoothing only spreads."""
     out = p.copy()
     tangent = np.gradient(p, axis=0)
     tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-12)
     ptr, idx = grid.radius(p[1:-1], reach * r[1:-1])
     for i in range(1, len(p) - 1):
+        if stay[i]:
+            continue
         mine = idx[ptr[i - 1]:ptr[i]]
         mine = mine[np.abs(normals[mine] @ tangent[i]) >= ACROSS]
         near = centres[mine]
@@ -551,7 +553,13 @@ def build_tree(slice_centre: np.ndarray, slice_normal: np.ndarray, slice_radius:
                 p = np.vstack([p, new_tip])
                 r = np.concatenate([r, [r[-1]]])
         if len(p) > 2:
-            p = _recentre(p, r, slice_centre, slice_normal, sgrid, RECENTRE)
+            # the joins into re-placed junctions stay as drawn: no slice there is a
+            # cross-section of the branch (a tail's join would rise to the torso's end caps)
+            joined = np.zeros(len(p), bool)
+            for j in (path[0], path[-1]):
+                if j in reroute:
+                    joined |= np.linalg.norm(p - pos[j], axis=1) < reroute[j]
+            p = _recentre(p, r, slice_centre, slice_normal, sgrid, RECENTRE, joined)
         p = _smooth(p, smooth) if len(p) > 2 else p
         p, r = _resample(p, r, step)
         a = key(path[0], p[0], float(r[0]))
