@@ -514,6 +514,7 @@ def build_tree(slice_centre: np.ndarray, slice_normal: np.ndarray, slice_radius:
         # nodes within a re-placed junction's reach are scatter: the chain runs from the
         # junction to its first node beyond, joining that branch's axis smoothly
         p, r = pos[path].copy(), rad[path].copy()
+        drawn = []  # junctions whose join here follows the branch's axis
         for end in (0, -1):
             j = path[end]
             if j not in reroute or len(p) < 3:
@@ -522,7 +523,10 @@ def build_tree(slice_centre: np.ndarray, slice_normal: np.ndarray, slice_radius:
                 p, r = p[::-1], r[::-1]
             far = np.flatnonzero(np.linalg.norm(p[1:-1] - p[0], axis=1) >= reroute[j])
             first = 1 + (int(far[0]) if len(far) else len(p) - 2)
-            bend = _join_axis(p[0], p[first], axes.get((j, path[1] if end == 0 else path[-2])))
+            axis = axes.get((j, path[1] if end == 0 else path[-2]))
+            if axis is not None:
+                drawn.append(j)
+            bend = _join_axis(p[0], p[first], axis)
             p = np.vstack([p[:1], bend, p[first:]])
             r = np.concatenate([r[:1], np.interp(np.linspace(0, 1, len(bend) + 2)[1:-1], [0, 1], [r[0], r[first]]),
                                 r[first:]])
@@ -553,12 +557,13 @@ def build_tree(slice_centre: np.ndarray, slice_normal: np.ndarray, slice_radius:
                 p = np.vstack([p, new_tip])
                 r = np.concatenate([r, [r[-1]]])
         if len(p) > 2:
-            # the joins into re-placed junctions stay as drawn: no slice there is a
-            # cross-section of the branch (a tail's join would rise to the torso's end caps)
+            # a join drawn along the branch's axis stays as drawn: no slice there is a
+            # cross-section of the branch (a tail's join would rise to the torso's end
+            # caps); a plain chord (no axis fitted: too few nodes beyond the junction's
+            # reach) takes what the slices say
             joined = np.zeros(len(p), bool)
-            for j in (path[0], path[-1]):
-                if j in reroute:
-                    joined |= np.linalg.norm(p - pos[j], axis=1) < reroute[j]
+            for j in drawn:
+                joined |= np.linalg.norm(p - pos[j], axis=1) < reroute[j]
             p = _recentre(p, r, slice_centre, slice_normal, sgrid, RECENTRE, joined)
         p = _smooth(p, smooth) if len(p) > 2 else p
         p, r = _resample(p, r, step)
