@@ -299,7 +299,8 @@ def _unbridged(levels: list[Level], rows: np.ndarray, idx: np.ndarray, check_on:
             at = np.where(mask, first[part][:, None] + col[None, :], 0)
             pts = lvl.points[srep[at]] - lvl.points[srep[first[part]]][:, None]
             label = _components(pts, mask, LINK * lvl.spacing)
-            size = np.stack([np.bincount(lb[lb >= 0], minlength=m) for lb in label])
+            row = np.arange(len(part))[:, None] * m
+            size = np.bincount((row + label)[mask], minlength=len(part) * m).reshape(len(part), m)
             main = np.argmax(size, axis=1)
             in_main[at[mask]] = (label == main[:, None])[mask]
         keep[sel] = in_main[inv]
@@ -335,10 +336,9 @@ def _members(levels: list[Level], cuts: Cuts, level_of: np.ndarray, half: np.nda
         fits = np.maximum(_level_for(cuts.radius, levels), sparse)
         linked = _unbridged(levels, rows, idx, np.where(level_of > fits, fits, -1))
         rows, idx = rows[linked], idx[linked]
-        sec_all = [np.concatenate(sec_all)[linked]]
-        dist_all = [np.concatenate(dist_all)[linked]]
+        sec, dist = np.concatenate(sec_all)[linked], np.concatenate(dist_all)[linked]
         # ... and on the ring: a slab through a torso also runs down the legs below it
-        ring = _on_ring(rows, np.concatenate(sec_all), np.concatenate(dist_all), cuts.radius.astype(np.float32))
+        ring = _on_ring(rows, sec, dist, cuts.radius.astype(np.float32))
         rows, idx = rows[ring], idx[ring]
     covered = np.zeros(len(base.points), bool)
     covered[idx] = True
