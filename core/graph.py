@@ -21,6 +21,13 @@ from .sampling import voxel_keys
 TIP_BAND = 0.5  # a tip is the middle of the points within this many radii of the shape's end
 RECENTRE = 0.5  # a chain point moves to the median centre of the slices within this many radii
 ACROSS = 0.8  # ... that run across the chain there (|cos| of plane normal and chain tangent)
+# A part still apart after that, whose end carries on along its axis (within 25 degrees)
+# into another part up to LONG_REACH of its radii away, joins it where the straight way
+# there runs inside the scan: every step within INSIDE of the end's radii of a point, or
+# within two radii of the node it meets (a leg whose middle got no slices, between its
+# hoof and the shoulder)
+LONG_REACH = 40.0
+INSIDE = 1.5
 THICKER = 2.0  # an end bridges to a node within 6 of its own radii plus this many of the node's
 
 
@@ -126,18 +133,9 @@ def _end_bridges(pos: np.ndarray, rad: np.ndarray, axis: np.ndarray, edges: np.n
     at the fork of a Y, a thin tail's sparse stretch) and the part beyond continues it.
     Only an end that runs along its own tube's axis (its slices' normals) carries on: a tip
     curled sideways by its last slices points at whatever lies beside it."""
-    adj = _adjacency(len(pos), edges)
-    part = np.full(len(pos), -1)
-    for k, nodes in enumerate(connected_parts(adj)):
-        part[nodes] = k
+    adj, part, ends, out_dir = _parts_and_ends(pos, edges)
     if part.max() < 1:
         return np.zeros((0, 2), np.int64)
-    ends = np.flatnonzero([len(s) == 1 for s in adj])
-    out_dir = np.zeros((len(pos), 3))  # each end's outward direction
-    for a in ends:
-        path = _walk(adj, int(a), next(iter(adj[a])))
-        t = pos[a] - pos[path[min(3, len(path) - 1)]]
-        out_dir[a] = t / max(float(np.linalg.norm(t)), 1e-12)
     grid = Grid(pos, float(np.median(rad)))
     out = []
     for a in ends:
@@ -153,6 +151,47 @@ def _end_bridges(pos: np.ndarray, rad: np.ndarray, axis: np.ndarray, edges: np.n
         # limb's root has no slices for about as much again
         ok = ahead & ((dist <= reach * rad[a] + THICKER * rad[idx]) | (facing & (dist <= 2.0 * reach * rad[a])))
         out += [(int(a), int(b)) for b in idx[ok]]
+    return np.array(out, np.int64).reshape(-1, 2)
+
+
+def _parts_and_ends(pos: np.ndarray, edges: np.ndarray) -> tuple[list[set[int]], np.ndarray, np.ndarray, np.ndarray]:
+    """Adjacency, each node's part (-1: no edge), the chain ends and each end's outward
+    direction (from the node three steps in)."""
+    adj = _adjacency(len(pos), edges)
+    part = np.full(len(pos), -1)
+    for k, nodes in enumerate(connected_parts(adj)):
+        part[nodes] = k
+    ends = np.flatnonzero([len(s) == 1 for s in adj])
+    out_dir = np.zeros((len(pos), 3))
+    for a in ends:
+        path = _walk(adj, int(a), next(iter(adj[a])))
+        t = pos[a] - pos[path[min(3, len(path) - 1)]]
+        out_dir[a] = t / max(float(np.linalg.norm(t)), 1e-12)
+    return adj, part, ends, out_dir
+
+
+def _long_bridges(pos: np.ndarray, rad: np.ndarray, axis: np.ndarray, edges: np.ndarray, grid: Grid) -> np.ndarray:
+    """Pairs (end, node of another part) per LONG_REACH and INSIDE; `grid` holds the
+    scan's points."""
+    _, part, ends, out_dir = _parts_and_ends(pos, edges)
+    out = []
+    if part.max() < 1:
+        return np.zeros((0, 2), np.int64)
+    for a in ends:
+        if abs(out_dir[a] @ axis[a]) < 0.5:
+            continue
+        d = pos - pos[a]
+        dist = np.linalg.norm(d, axis=1)
+        cand = np.flatnonzero((part >= 0) & (part != part[a]) & (d @ out_dir[a] > 0.9 * dist)
+                              & (dist <= LONG_REACH * rad[a]))
+        for b in cand[np.argsort(dist[cand])][:8]:
+            steps = max(2, int(np.ceil(dist[b] / (0.5 * min(rad[a], rad[b])))))
+            t = np.linspace(0.0, 1.0, steps + 1)[1:-1]
+            way = pos[a] + t[:, None] * d[b]
+            gap = grid.knn(way, 1)[1][:, 0]
+            if np.all((gap <= INSIDE * rad[a]) | (np.linalg.norm(way - pos[b], axis=1) <= 2.0 * rad[b])):
+                out.append((int(a), int(b)))
+                break
     return np.array(out, np.int64).reshape(-1, 2)
 
 
@@ -488,6 +527,10 @@ def build_tree(slice_centre: np.ndarray, slice_normal: np.ndarray, slice_radius:
     both = np.vstack([mst, near])
     cost = np.concatenate([np.zeros(len(mst)), _bridge_cost(pos, axis, near)])
     mst = minimum_spanning_forest(pos, both, keep_first=len(mst), weight=cost)
+    cgrid = Grid(points, max(float(spacing[0]) * 2.0, 1e-12))
+    far = _long_bridges(pos, rad, axis, mst, cgrid)
+    if len(far):
+        mst = minimum_spanning_forest(pos, np.vstack([mst, far]), keep_first=len(mst))
     adj = _adjacency(len(pos), mst)
     prune_twigs(pos, rad, adj, prune)
     collapse_junctions(pos, rad, adj, merge)
@@ -508,7 +551,6 @@ def build_tree(slice_centre: np.ndarray, slice_normal: np.ndarray, slice_radius:
             out_r.append(r)
         return key_id[n]
 
-    cgrid = Grid(points, max(float(spacing[0]) * 2.0, 1e-12))
     sgrid = Grid(slice_centre, max(float(np.median(slice_radius)), 1e-12))
     for path in chains(adj):
         # nodes within a re-placed junction's reach are scatter: the chain runs from the
