@@ -37,6 +37,7 @@ _COMPANY_SPACINGS = 1.5  # ... or within this many spacings of its level, if far
 # (an oval of aspect 2 varies by 0.13 radii across a sector)
 SPOKE = 0.3
 SECTORS = 32
+_PAIRS_BUDGET = 4_000_000  # bounds the connection re-check's temporary arrays
 
 
 @dataclass(frozen=True)
@@ -291,8 +292,12 @@ def _unbridged(levels: list[Level], rows: np.ndarray, idx: np.ndarray, check_on:
         counts = np.diff(np.r_[first, len(srow)])
         in_main = np.zeros(len(key), bool)
         order = np.argsort(counts, kind="stable")
-        for lo in range(0, len(order), 64):
-            part = order[lo : lo + 64]
+        lo = 0
+        while lo < len(order):
+            # slices of similar size together, at most _PAIRS_BUDGET (slice, point, point) entries
+            m = int(counts[order[min(lo + 63, len(order) - 1)]])
+            part = order[lo : lo + max(1, min(64, _PAIRS_BUDGET // max(m * m, 1)))]
+            lo += len(part)
             m = int(counts[part].max())
             col = np.arange(m)
             mask = col[None, :] < counts[part][:, None]
