@@ -133,14 +133,12 @@ def _end_bridges(pos: np.ndarray, rad: np.ndarray, axis: np.ndarray, edges: np.n
     at the fork of a Y, a thin tail's sparse stretch) and the part beyond continues it.
     Only an end that runs along its own tube's axis (its slices' normals) carries on: a tip
     curled sideways by its last slices points at whatever lies beside it."""
-    adj, part, ends, out_dir = _parts_and_ends(pos, edges)
+    part, ends, out_dir = _carrying_ends(pos, axis, edges)
     if part.max() < 1:
         return np.zeros((0, 2), np.int64)
     grid = Grid(pos, float(np.median(rad)))
     out = []
     for a in ends:
-        if abs(out_dir[a] @ axis[a]) < 0.5:
-            continue
         idx = grid.radius(pos[a][None], max(2.0 * reach * rad[a], reach * rad[a] + THICKER * float(rad.max())))[1]
         idx = idx[part[idx] != part[a]]
         d = pos[idx] - pos[a]
@@ -154,9 +152,10 @@ def _end_bridges(pos: np.ndarray, rad: np.ndarray, axis: np.ndarray, edges: np.n
     return np.array(out, np.int64).reshape(-1, 2)
 
 
-def _parts_and_ends(pos: np.ndarray, edges: np.ndarray) -> tuple[list[set[int]], np.ndarray, np.ndarray, np.ndarray]:
-    """Adjacency, each node's part (-1: no edge), the chain ends and each end's outward
-    direction (from the node three steps in)."""
+def _carrying_ends(pos: np.ndarray, axis: np.ndarray, edges: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each node's part (-1: no edge), the chain ends that run along their own tube's axis
+    (their slices' normals: a tip curled sideways by its last slices points at whatever
+    lies beside it), and each end's outward direction (from the node three steps in)."""
     adj = _adjacency(len(pos), edges)
     part = np.full(len(pos), -1)
     for k, nodes in enumerate(connected_parts(adj)):
@@ -167,19 +166,18 @@ def _parts_and_ends(pos: np.ndarray, edges: np.ndarray) -> tuple[list[set[int]],
         path = _walk(adj, int(a), next(iter(adj[a])))
         t = pos[a] - pos[path[min(3, len(path) - 1)]]
         out_dir[a] = t / max(float(np.linalg.norm(t)), 1e-12)
-    return adj, part, ends, out_dir
+    along = np.abs(np.einsum("ij,ij->i", out_dir[ends], axis[ends])) >= 0.5
+    return part, ends[along], out_dir
 
 
 def _long_bridges(pos: np.ndarray, rad: np.ndarray, axis: np.ndarray, edges: np.ndarray, grid: Grid) -> np.ndarray:
     """Pairs (end, node of another part) per LONG_REACH and INSIDE; `grid` holds the
     scan's points."""
-    _, part, ends, out_dir = _parts_and_ends(pos, edges)
-    out = []
+    part, ends, out_dir = _carrying_ends(pos, axis, edges)
     if part.max() < 1:
         return np.zeros((0, 2), np.int64)
+    out = []
     for a in ends:
-        if abs(out_dir[a] @ axis[a]) < 0.5:
-            continue
         d = pos - pos[a]
         dist = np.linalg.norm(d, axis=1)
         cand = np.flatnonzero((part >= 0) & (part != part[a]) & (d @ out_dir[a] > 0.9 * dist)
