@@ -360,7 +360,7 @@ def _join_axis(junction: np.ndarray, first: np.ndarray, axis: tuple[np.ndarray, 
     out of the hip instead of cutting the corner, and a tail that curves down from the
     torso's end leaves along the torso, not above it (its axis, fitted on the curve,
     passes above the hip: 0.4 tail radii too high with the hip's foot on it)."""
-    control = 0.5 * (junction + first)
+    corner = None
     if axis is not None:
         c, d, pc, pd = axis
         b, w = d @ pd, c - pc
@@ -368,10 +368,25 @@ def _join_axis(junction: np.ndarray, first: np.ndarray, axis: tuple[np.ndarray, 
             corner = c + ((b * (pd @ w) - d @ w) / (1.0 - b * b)) * d
         else:  # along it: the junction's foot on the branch axis
             corner = c + ((junction - c) @ d) * d
-        if np.linalg.norm(corner - junction) < np.linalg.norm(first - junction):
-            control = corner
-    t = np.linspace(0.0, 1.0, 10)[1:-1, None]
-    return (1 - t) ** 2 * junction + 2 * t * (1 - t) * control + t * t * first
+        if np.linalg.norm(corner - junction) >= np.linalg.norm(first - junction):
+            corner = None
+    if corner is None:
+        t = np.linspace(0.0, 1.0, 10)[1:-1, None]
+        return (1 - t) * junction + t * first
+    # a circular fillet in the corner, as wide as the shorter leg of it allows, the rest
+    # straight: a rational quadratic Bezier with the corner as control point
+    u, v = junction - corner, first - corner
+    lu, lv = float(np.linalg.norm(u)), float(np.linalg.norm(v))
+    if min(lu, lv) < 1e-12:
+        t = np.linspace(0.0, 1.0, 10)[1:-1, None]
+        return (1 - t) * junction + t * first
+    reach = min(lu, lv)
+    a, z = corner + u * (reach / lu), corner + v * (reach / lv)
+    weight = np.sqrt(max(0.5 * (1.0 - float(u @ v) / (lu * lv)), 0.0))  # sin of half the corner's angle
+    s = np.linspace(0.0, 1.0, 17)[:, None]
+    num = (1 - s) ** 2 * a + 2 * s * (1 - s) * weight * corner + s * s * z
+    arc = num / ((1 - s) ** 2 + 2 * s * (1 - s) * weight + s * s)
+    return arc[int(reach >= lu - 1e-12): len(arc) - int(reach >= lv - 1e-12)]
 
 
 def collapse_junctions(pos: np.ndarray, rad: np.ndarray, adj: list[set[int]], factor: float) -> None:
