@@ -353,13 +353,14 @@ def place_junctions(pos: np.ndarray, rad: np.ndarray, adj: list[set[int]]) -> tu
 
 
 def _join_axis(junction: np.ndarray, first: np.ndarray, axis: tuple[np.ndarray, ...] | None) -> np.ndarray:
-    """Points strictly between a junction and a branch's first reliable node: a quadratic
-    Bezier whose control point is the corner where the branch axis comes nearest its
-    parent's (the thickest other branch), so the chain leaves the junction along the
-    parent and meets its own axis tangentially: a leg that hangs beside a torso curves
-    out of the hip instead of cutting the corner, and a tail that curves down from the
-    torso's end leaves along the torso, not above it (its axis, fitted on the curve,
-    passes above the hip: 0.4 tail radii too high with the hip's foot on it)."""
+    """Points strictly between a junction and a branch's first reliable node: a circular
+    fillet in the corner where the branch axis comes nearest its parent's (the thickest
+    other branch), straight on either side of it, so the chain leaves the junction along
+    the parent and meets its own axis tangentially: a leg that hangs beside a torso curves
+    out of the hip instead of cutting the corner (a parabola through that corner cut 0.16
+    leg radii inside it), and a tail that curves down from the torso's end leaves along
+    the torso, not above it (its axis, fitted on the curve, passes above the hip: 0.4 tail
+    radii too high with the hip's foot on it). Without a corner: the straight chord."""
     corner = None
     if axis is not None:
         c, d, pc, pd = axis
@@ -370,16 +371,14 @@ def _join_axis(junction: np.ndarray, first: np.ndarray, axis: tuple[np.ndarray, 
             corner = c + ((junction - c) @ d) * d
         if np.linalg.norm(corner - junction) >= np.linalg.norm(first - junction):
             corner = None
-    if corner is None:
+    if corner is not None:
+        u, v = junction - corner, first - corner
+        lu, lv = float(np.linalg.norm(u)), float(np.linalg.norm(v))
+    if corner is None or min(lu, lv) < 1e-12:
         t = np.linspace(0.0, 1.0, 10)[1:-1, None]
         return (1 - t) * junction + t * first
-    # a circular fillet in the corner, as wide as the shorter leg of it allows, the rest
-    # straight: a rational quadratic Bezier with the corner as control point
-    u, v = junction - corner, first - corner
-    lu, lv = float(np.linalg.norm(u)), float(np.linalg.norm(v))
-    if min(lu, lv) < 1e-12:
-        t = np.linspace(0.0, 1.0, 10)[1:-1, None]
-        return (1 - t) * junction + t * first
+    # as wide as the shorter side of the corner allows, the rest straight: a rational
+    # quadratic Bezier with the corner as control point
     reach = min(lu, lv)
     a, z = corner + u * (reach / lu), corner + v * (reach / lv)
     weight = np.sqrt(max(0.5 * (1.0 - float(u @ v) / (lu * lv)), 0.0))  # sin of half the corner's angle

@@ -1,11 +1,12 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""The skeleton graph's bridging of parts that the slices left apart (core/graph.py)."""
+"""The skeleton graph (core/graph.py): the bridging of parts that the slices left apart, and
+the joins of branches into their junctions."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from slice_rig.core.graph import _long_bridges
+from slice_rig.core.graph import _join_axis, _long_bridges
 from slice_rig.core.neighbours import Grid
 
 R = 0.05  # tube radius
@@ -51,3 +52,20 @@ def test_an_end_pointing_elsewhere_is_not_bridged():
     pos[n_a - 1] = pos[n_a - 2] + [R / 2, 0.0, 0.0]
     bridges = _long_bridges(pos, rad, axis, edges, _tube([(0.0, 1.0)]))
     assert all(n_a - 1 not in b for b in bridges.tolist())
+
+
+def test_a_leg_leaves_the_hip_on_a_quarter_circle():
+    """A leg hanging 0.08 beside a spine joins it on the quarter circle of radius 0.08
+    that the corner between the spine and the leg's axis allows, then runs straight."""
+    hip = np.zeros(3)
+    first = np.array([0.0, 0.08, -0.2])  # the leg's first reliable node
+    leg = (np.array([0.0, 0.08, -0.3]), np.array([0.0, 0.0, 1.0]))
+    spine = (np.array([0.3, 0.0, 0.0]), np.array([1.0, 0.0, 0.0]))
+    join = _join_axis(hip, first, leg + spine)
+    centre = np.array([0.0, 0.0, -0.08])
+    assert np.allclose(np.linalg.norm(join - centre, axis=1), 0.08)
+    assert np.allclose(join[-1], [0.0, 0.08, -0.08])  # from there straight down to `first`
+    assert np.all(np.diff(join[:, 1]) > 0) and np.all(np.diff(join[:, 2]) < 0)
+    # no axes: the straight chord
+    chord = _join_axis(hip, first, None)
+    assert np.allclose(np.cross(chord, first), 0.0)
