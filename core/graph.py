@@ -18,6 +18,8 @@ import numpy as np
 from .neighbours import Grid, csr_rows
 from .sampling import voxel_keys
 
+TRIM, TRIM_MIN = 1.0, 0.25  # radii of a chain's end dropped before its tip is extended: at most, at least
+TIP_ANGLE = 20.0  # degrees: an end's nodes are kept where their slices and the nodes beyond keep to the chain
 TIP_BAND = 0.5  # a tip is the middle of the points within this many radii of the shape's end
 RECENTRE = 0.5  # a chain point moves to the median centre of the slices within this many radii
 ACROSS = 0.8  # ... that run across the chain there (|cos| of plane normal and chain tangent)
@@ -481,6 +483,30 @@ def _recentre(p: np.ndarray, r: np.ndarray, centres: np.ndarray, normals: np.nda
     return out
 
 
+def _unreliable_end(q: np.ndarray, node_axis: np.ndarray, r: float) -> float:
+    """How much of a chain's end (arc length from its end node q[0]) to drop before the
+    tip is extended: up to its first node whose slices run across the chain (their axis
+    within TIP_ANGLE of the chain's direction over the next half radius) and beyond which
+    the chain runs on ahead (every later node within TIP_ANGLE of that direction); at
+    least TRIM_MIN and at most TRIM radii. A flat end's last slices follow a bend to the
+    end (a muzzle turning down); a rounded or open end's are tilted across it, their
+    nodes curl."""
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(q, axis=0), axis=1))])
+    cone = np.cos(np.radians(TIP_ANGLE))
+    for i in np.flatnonzero(s <= TRIM * r):
+        ahead = np.flatnonzero(s >= s[i] + 0.5 * r)
+        if not len(ahead):
+            break
+        d = q[i] - q[ahead[0]]
+        d /= max(np.linalg.norm(d), 1e-12)
+        if abs(float(node_axis[i] @ d)) < cone:
+            continue
+        rel = q[:i] - q[i]
+        if np.all(rel @ d >= cone * np.linalg.norm(rel, axis=1)):
+            return max(float(s[i]), TRIM_MIN * r)
+    return TRIM * r
+
+
 def _tip(points: np.ndarray, tip: np.ndarray, inner: np.ndarray, r: float) -> np.ndarray:
     """Where the shape ends beyond `tip`, along the direction `inner` -> `tip`, centred on
     the points at that end."""
@@ -568,6 +594,8 @@ def build_tree(slice_centre: np.ndarray, slice_normal: np.ndarray, slice_radius:
         # nodes within a re-placed junction's reach are scatter: the chain runs from the
         # junction to its first node beyond, joining that branch's axis smoothly
         p, r = pos[path].copy(), rad[path].copy()
+        trim = {end: _unreliable_end(p if end == 0 else p[::-1], axis[path if end == 0 else path[::-1]],
+                                     float(r[end])) for end in (0, -1)}
         drawn = []  # junctions whose join here follows the branch's axis
         for end in (0, -1):
             j = path[end]
@@ -577,10 +605,10 @@ def build_tree(slice_centre: np.ndarray, slice_normal: np.ndarray, slice_radius:
                 p, r = p[::-1], r[::-1]
             far = np.flatnonzero(np.linalg.norm(p[1:-1] - p[0], axis=1) >= reroute[j])
             first = 1 + (int(far[0]) if len(far) else len(p) - 2)
-            axis = axes.get((j, path[1] if end == 0 else path[-2]))
-            if axis is not None:
+            lines = axes.get((j, path[1] if end == 0 else path[-2]))
+            if lines is not None:
                 drawn.append(j)
-            bend = _join_axis(p[0], p[first], axis)
+            bend = _join_axis(p[0], p[first], lines)
             p = np.vstack([p[:1], bend, p[first:]])
             r = np.concatenate([r[:1], np.interp(np.linspace(0, 1, len(bend) + 2)[1:-1], [0, 1], [r[0], r[first]]),
                                 r[first:]])
@@ -592,11 +620,11 @@ def build_tree(slice_centre: np.ndarray, slice_normal: np.ndarray, slice_radius:
             n = path[0] if end == 0 else path[-1]
             if len(adj[n]) != 1 or len(p) < 3:
                 continue
-            # slices near a tip are no longer cross-sections: trim one radius, then extend
+            # slices near a tip may no longer be cross-sections: trim those, then extend
             s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
             if end == -1:
                 s = s[-1] - s
-            keep = s >= min(r[end], 0.3 * s.max())
+            keep = s >= min(trim[end], 0.3 * s.max())
             if keep.sum() >= 2:
                 p, r = p[keep], r[keep]
             tip = p[end]

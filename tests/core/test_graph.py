@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from slice_rig.core.graph import _join_axis, _long_bridges
+from slice_rig.core.graph import TRIM, TRIM_MIN, _join_axis, _long_bridges, _unreliable_end
 from slice_rig.core.neighbours import Grid
 
 R = 0.05  # tube radius
@@ -69,3 +69,21 @@ def test_a_leg_leaves_the_hip_on_a_quarter_circle():
     # no axes: the straight chord
     chord = _join_axis(hip, first, None)
     assert np.allclose(np.cross(chord, first), 0.0)
+
+
+def test_a_chain_end_that_curls_is_dropped_before_the_tip_and_a_straight_one_kept():
+    """The last nodes of a chain are dropped before its tip is extended only where they
+    stop being cross-sections: nodes curling round near an open end (their slices tilted
+    across it) go; a straight end keeps all but its last quarter radius."""
+    z = np.arange(0.0, 0.5, R / 4)[::-1]  # the end node first, at z = 0.4875
+    straight = np.stack([np.zeros_like(z), np.zeros_like(z), z], axis=1)
+    up = np.tile([0.0, 0.0, 1.0], (len(z), 1))
+    assert _unreliable_end(straight, up, R) == TRIM_MIN * R
+    # the same chain ending in a curl: four nodes round a circle of 0.12 R beyond its end
+    phi = np.linspace(0.0, 1.5 * np.pi, 4)[::-1]
+    curl = np.stack([0.12 * R * np.cos(phi) - 0.12 * R, 0.12 * R * np.sin(phi), np.full(4, 0.5)], axis=1)
+    tilted = np.tile([1.0, 0.0, 0.0], (4, 1))
+    q, ax = np.vstack([curl, straight]), np.vstack([tilted, up])
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(q, axis=0), axis=1))])
+    assert _unreliable_end(q, ax, R) >= s[4]  # the curl goes, the straight part from its start stays
+    assert _unreliable_end(q, ax, R) <= TRIM * R
