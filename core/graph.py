@@ -20,6 +20,8 @@ from .sampling import voxel_keys
 
 TRIM, TRIM_MIN = 1.0, 0.25  # radii of a chain's end dropped before its tip is extended: at most, at least
 TIP_ANGLE = 20.0  # degrees: an end's nodes are kept where their slices and the nodes beyond keep to the chain
+AXIS_FIT = 4.0  # a branch axis at a junction is fitted over this many of its radii (at least the reach) ...
+BENT = 1.3  # ... or 2 or 3 times that while a quadratic explains its nodes no better than by this factor
 TIP_BAND = 0.5  # a tip is the middle of the points within this many radii of the shape's end
 RECENTRE = 0.5  # a chain point moves to the median centre of the slices within this many radii
 ACROSS = 0.8  # ... that run across the chain there (|cos| of plane normal and chain tangent)
@@ -325,11 +327,10 @@ def place_junctions(pos: np.ndarray, rad: np.ndarray, adj: list[set[int]]) -> tu
         for path in paths:
             q = pos[path]
             arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(q, axis=0), axis=1))])
-            sel = (arc >= big) & (arc <= big + max(4.0 * float(np.median(rad[path])), big))
-            if sel.sum() < 2:
+            fitted = _straight_axis(q, arc, big, float(np.median(rad[path])))
+            if fitted is None:
                 continue
-            c = q[sel].mean(axis=0)
-            d = np.linalg.svd(q[sel] - c, full_matrices=False)[2][0]
+            c, d = fitted
             w = float(np.median(rad[path])) ** 2  # thick axes are sure
             m = np.eye(3) - np.outer(d, d)
             a += w * m
@@ -352,6 +353,54 @@ def place_junctions(pos: np.ndarray, rad: np.ndarray, adj: list[set[int]]) -> tu
                 parent = max((v for k, v in lines.items() if k != key), key=lambda v: v[2])
                 axes[key] = (c, d, parent[0], parent[1])
     return reach, axes
+
+
+def _line(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Least-squares line through points (point, unit direction, the points it was fitted
+    to): fitted again without those farther than twice the median distance, since one
+    stray node made of a few slices tilts a short fit."""
+    for _ in range(2):
+        c = q.mean(axis=0)
+        d = np.linalg.svd(q - c, full_matrices=False)[2][0]
+        off = q - c
+        keep = np.linalg.norm(off - np.outer(off @ d, d), axis=1)
+        keep = keep <= 2.0 * np.median(keep)
+        if keep.sum() < 2 or keep.all():
+            break
+        q = q[keep]
+    return c, d, q
+
+
+def _bent(q: np.ndarray, c: np.ndarray, d: np.ndarray) -> bool:
+    """Whether points scatter about the line (c, d) by more than BENT times their scatter
+    about a quadratic along it: a curve, not a straight tube's noise."""
+    off = q - c
+    t = off @ d
+    lateral = off - np.outer(t, d)
+    if len(q) < 6:
+        return True
+    basis = np.stack([np.ones_like(t), t, t * t], axis=1)
+    rest = lateral - basis @ np.linalg.lstsq(basis, lateral, rcond=None)[0]
+    return float(np.sum(lateral ** 2)) > BENT ** 2 * float(np.sum(rest ** 2)) + 1e-18
+
+
+def _straight_axis(q: np.ndarray, arc: np.ndarray, start: float, r: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """A branch's axis line (point, unit direction) out of a junction: fitted to its
+    nodes from arc length `start` over AXIS_FIT of its radii `r` (at least `start`), and
+    over twice and three times that while the branch stays straight (_bent) or the fit
+    has fewer than 6 nodes: a longer fit of a straight leg tilts less, of a curving tail
+    it would be a chord, but 3 or 4 nodes of a thin noisy tail tilt it by 6 degrees."""
+    best, count = None, 0
+    base = max(AXIS_FIT * r, start)
+    for k in (1, 2, 3):
+        sel = (arc >= start) & (arc <= start + k * base)
+        if sel.sum() < 2:
+            break
+        c, d, kept = _line(q[sel])
+        if count >= 6 and _bent(kept, c, d):
+            break
+        best, count = (c, d), len(kept)
+    return best
 
 
 def _join_axis(junction: np.ndarray, first: np.ndarray, axis: tuple[np.ndarray, ...] | None) -> np.ndarray:

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from slice_rig.core.graph import TRIM, TRIM_MIN, _join_axis, _long_bridges, _unreliable_end
+from slice_rig.core.graph import TRIM, TRIM_MIN, _join_axis, _long_bridges, _straight_axis, _unreliable_end
 from slice_rig.core.neighbours import Grid
 
 R = 0.05  # tube radius
@@ -87,3 +87,23 @@ def test_a_chain_end_that_curls_is_dropped_before_the_tip_and_a_straight_one_kep
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(q, axis=0), axis=1))])
     assert _unreliable_end(q, ax, R) >= s[4]  # the curl goes, the straight part from its start stays
     assert _unreliable_end(q, ax, R) <= TRIM * R
+
+
+def test_a_straight_branch_axis_is_fitted_long_and_a_curving_one_short():
+    """The axis a branch leaves its junction along: a straight noisy leg is fitted over
+    its whole length (one stray node does not tilt it); a curving tail only near the
+    junction, so the axis is the tail's tangent there, not a chord of the curve."""
+    rng = np.random.default_rng(0)
+    r = 0.04
+    arc = np.arange(0.0, 0.6, r / 2)
+    leg = np.stack([np.zeros_like(arc), np.zeros_like(arc), -arc], axis=1) + rng.normal(0, 0.05 * r, (len(arc), 3))
+    leg[12] += [0.4 * r, 0.0, 0.0]  # a stray node
+    c, d = _straight_axis(leg, arc, 0.1, r)
+    assert abs(d[2]) > np.cos(np.radians(1.0))
+    # a tail on a circle of radius 10 r, leaving along +x
+    bend = 10 * r
+    tail = np.stack([bend * np.sin(arc / bend), np.zeros_like(arc), bend * (np.cos(arc / bend) - 1)], axis=1)
+    c, d = _straight_axis(tail, arc, 0.1, r)
+    mid = 0.1 + 0.5 * 4 * r  # the middle of the first stretch: 4 radii from the start
+    tangent = np.array([np.cos(mid / bend), 0.0, -np.sin(mid / bend)])
+    assert abs(d @ tangent) > np.cos(np.radians(2.0))
