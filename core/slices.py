@@ -61,14 +61,18 @@ def _level_for(radius: np.ndarray, levels: list[Level]) -> np.ndarray:
 
 def _cut_with_retries(levels: list[Level], params: SkeletonParams, seeds: np.ndarray,
                       level: np.ndarray, radius: np.ndarray, on_done: Callable[[int], None],
-                      check: Callable[[], None], grow_in_place: bool = False) -> list[tuple[np.ndarray, Cuts, int]]:
+                      check: Callable[[], None], grow_in_place: bool = False,
+                      floor: np.ndarray | None = None) -> list[tuple[np.ndarray, Cuts, int]]:
     """Cut every seed at its level; retry a slice that reaches the rim of its ball once,
     one level coarser with twice the ball (`grow_in_place`: on the same level while the
     ball is at most _WIDEST_BALL spacings, and as often as it takes), and a ring too small
-    for its level's spacing one level finer. Returns (seed ids, cuts, level) groups of
-    accepted slices."""
+    for its level's spacing one level finer, down to `floor` (per seed, the level of the
+    scan's own sampling; there such a ring goes one level coarser instead). Returns (seed
+    ids, cuts, level) groups of accepted slices."""
     level, radius = level.copy(), radius.copy()
+    floor = np.zeros(len(seeds), np.int64) if floor is None else floor
     went_up = np.zeros(len(seeds), bool)  # a seed moves one way only: no ping-pong
+    went_down = np.zeros(len(seeds), bool)
     accepted = []
     pending = np.arange(len(seeds))
     for _ in range(6):
@@ -100,7 +104,15 @@ def _cut_with_retries(levels: list[Level], params: SkeletonParams, seeds: np.nda
             if ok.any():
                 accepted.append((ids[ok], cuts.take(ok), int(lv)))
             up = ~cuts.closed & (lv < len(levels) - 1) & (grow_in_place | ~went_up[ids])
-            down = cuts.closed & ~cuts.resolved & (lv > 0) & ~went_up[ids]
+            down = cuts.closed & ~cuts.resolved & (lv > floor[ids]) & ~went_up[ids]
+            # at the scan's own sampling (`floor`) a ring that closed but did not resolve
+            # broke into arcs (a thin tail three spacings round, at 20k points): a finer
+            # level has no more points there, one level coarser links the ring
+            broken = cuts.closed & ~cuts.resolved & (lv <= floor[ids]) & (lv < len(levels) - 1)
+            coarser = ids[broken & ~went_up[ids] & ~went_down[ids]]
+            level[coarser] = lv + 1
+            went_up[coarser] = True
+            retry.append(coarser)
             grow, finer = ids[up], ids[down]
             radius[grow] = np.maximum(radius[grow], rho / params.ball) * 2.0
             level[grow] = np.maximum(lv + 1, _level_for(radius[grow], levels))
@@ -110,6 +122,7 @@ def _cut_with_retries(levels: list[Level], params: SkeletonParams, seeds: np.nda
             # the unresolved ring's own radius says how fine to go
             radius[finer] = cuts.radius[down]
             level[finer] = np.minimum(lv - 1, _level_for(radius[finer], levels))
+            went_down[finer] = True
             retry += [grow, finer]
             on_done(int(ok.sum()))
         pending = np.concatenate(retry)
@@ -164,7 +177,8 @@ def find_slices(levels: list[Level], params: SkeletonParams,
         done[0] += n
         progress(0.1 + 0.6 * min(done[0] / max(len(seeds), 1), 1.0), f"cutting planes: {done[0]} slices")
 
-    accepted = _cut_with_retries(levels, params, seeds, seed_lv, seed_r, on_done, check)
+    seed_floor = np.concatenate([sparse_of[lv.base[p]] for lv, p in zip(levels, picks)])
+    accepted = _cut_with_retries(levels, params, seeds, seed_lv, seed_r, on_done, check, floor=seed_floor)
     if not accepted:
         raise SliceRigError("No cross-section closed around any seed: the shape is not tubular at any scale "
                             "the points resolve. Check that the object is a scan of a body, limb or pipe.")
