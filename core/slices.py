@@ -66,13 +66,14 @@ def _cut_with_retries(levels: list[Level], params: SkeletonParams, seeds: np.nda
     """Cut every seed at its level; retry a slice that reaches the rim of its ball once,
     one level coarser with twice the ball (`grow_in_place`: on the same level while the
     ball is at most _WIDEST_BALL spacings, and as often as it takes), and a ring too small
-    for its level's spacing one level finer, down to `floor` (per seed, the level of the
-    scan's own sampling; there such a ring goes one level coarser instead). Returns (seed
-    ids, cuts, level) groups of accepted slices."""
+    for its level's spacing one level finer; at or below `floor` (per seed, the level of
+    the scan's own sampling) a copy of such a seed also goes one level coarser. Returns
+    (seed ids, cuts, level) groups of accepted slices."""
     level, radius = level.copy(), radius.copy()
     floor = np.zeros(len(seeds), np.int64) if floor is None else floor
     went_up = np.zeros(len(seeds), bool)  # a seed moves one way only: no ping-pong
     went_down = np.zeros(len(seeds), bool)
+    origin = np.arange(len(seeds))  # the seed each (copied) entry stands for
     accepted = []
     pending = np.arange(len(seeds))
     for _ in range(6):
@@ -102,17 +103,21 @@ def _cut_with_retries(levels: list[Level], params: SkeletonParams, seeds: np.nda
                                 params.angle_step, LINK * lvl.spacing, check)
             ok = cuts.closed & cuts.valid
             if ok.any():
-                accepted.append((ids[ok], cuts.take(ok), int(lv)))
+                accepted.append((origin[ids[ok]], cuts.take(ok), int(lv)))
             up = ~cuts.closed & (lv < len(levels) - 1) & (grow_in_place | ~went_up[ids])
-            down = cuts.closed & ~cuts.resolved & (lv > floor[ids]) & ~went_up[ids]
+            down = cuts.closed & ~cuts.resolved & (lv > 0) & ~went_up[ids]
             # at the scan's own sampling (`floor`) a ring that closed but did not resolve
-            # broke into arcs (a thin tail three spacings round, at 20k points): a finer
-            # level has no more points there, one level coarser links the ring
+            # may have broken into arcs (a thin tail three spacings round, at 20k points),
+            # where a finer level has no more points: a copy of the seed tries one level
+            # coarser, whose links close the ring
             broken = cuts.closed & ~cuts.resolved & (lv <= floor[ids]) & (lv < len(levels) - 1)
-            coarser = ids[broken & ~went_up[ids] & ~went_down[ids]]
-            level[coarser] = lv + 1
-            went_up[coarser] = True
-            retry.append(coarser)
+            copy = ids[broken & ~went_up[ids] & ~went_down[ids]]
+            if len(copy):
+                retry.append(np.arange(len(seeds), len(seeds) + len(copy)))
+                seeds, radius, floor = np.vstack([seeds, seeds[copy]]), np.append(radius, radius[copy]), np.append(floor, floor[copy])
+                level = np.append(level, np.full(len(copy), lv + 1))
+                went_up, went_down = np.append(went_up, np.ones(len(copy), bool)), np.append(went_down, went_down[copy])
+                origin = np.append(origin, origin[copy])
             grow, finer = ids[up], ids[down]
             radius[grow] = np.maximum(radius[grow], rho / params.ball) * 2.0
             level[grow] = np.maximum(lv + 1, _level_for(radius[grow], levels))
