@@ -363,8 +363,8 @@ def _line(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         c = q.mean(axis=0)
         d = np.linalg.svd(q - c, full_matrices=False)[2][0]
         off = q - c
-        keep = np.linalg.norm(off - np.outer(off @ d, d), axis=1)
-        keep = keep <= 2.0 * np.median(keep)
+        dist = np.linalg.norm(off - np.outer(off @ d, d), axis=1)
+        keep = dist <= 2.0 * np.median(dist)
         if keep.sum() < 2 or keep.all():
             break
         q = q[keep]
@@ -374,11 +374,11 @@ def _line(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def _bent(q: np.ndarray, c: np.ndarray, d: np.ndarray) -> bool:
     """Whether points scatter about the line (c, d) by more than BENT times their scatter
     about a quadratic along it: a curve, not a straight tube's noise."""
+    if len(q) < 6:
+        return True
     off = q - c
     t = off @ d
     lateral = off - np.outer(t, d)
-    if len(q) < 6:
-        return True
     basis = np.stack([np.ones_like(t), t, t * t], axis=1)
     rest = lateral - basis @ np.linalg.lstsq(basis, lateral, rcond=None)[0]
     return float(np.sum(lateral ** 2)) > BENT ** 2 * float(np.sum(rest ** 2)) + 1e-18
@@ -643,8 +643,6 @@ def build_tree(slice_centre: np.ndarray, slice_normal: np.ndarray, slice_radius:
         # nodes within a re-placed junction's reach are scatter: the chain runs from the
         # junction to its first node beyond, joining that branch's axis smoothly
         p, r = pos[path].copy(), rad[path].copy()
-        trim = {end: _unreliable_end(p if end == 0 else p[::-1], axis[path if end == 0 else path[::-1]],
-                                     float(r[end])) for end in (0, -1)}
         drawn = []  # junctions whose join here follows the branch's axis
         for end in (0, -1):
             j = path[end]
@@ -670,10 +668,12 @@ def build_tree(slice_centre: np.ndarray, slice_normal: np.ndarray, slice_radius:
             if len(adj[n]) != 1 or len(p) < 3:
                 continue
             # slices near a tip may no longer be cross-sections: trim those, then extend
+            raw = path if end == 0 else path[::-1]
+            cut = _unreliable_end(pos[raw], axis[raw], float(rad[n]))
             s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
             if end == -1:
                 s = s[-1] - s
-            keep = s >= min(trim[end], 0.3 * s.max())
+            keep = s >= min(cut, 0.3 * s.max())
             if keep.sum() >= 2:
                 p, r = p[keep], r[keep]
             tip = p[end]

@@ -116,7 +116,7 @@ def _cut_with_retries(levels: list[Level], params: SkeletonParams, seeds: np.nda
                 retry.append(np.arange(len(seeds), len(seeds) + len(copy)))
                 seeds, radius, floor = np.vstack([seeds, seeds[copy]]), np.append(radius, radius[copy]), np.append(floor, floor[copy])
                 level = np.append(level, np.full(len(copy), lv + 1))
-                went_up, went_down = np.append(went_up, np.ones(len(copy), bool)), np.append(went_down, went_down[copy])
+                went_up, went_down = np.append(went_up, np.ones(len(copy), bool)), np.append(went_down, np.zeros(len(copy), bool))
                 origin = np.append(origin, origin[copy])
             grow, finer = ids[up], ids[down]
             radius[grow] = np.maximum(radius[grow], rho / params.ball) * 2.0
