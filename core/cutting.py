@@ -50,6 +50,7 @@ class Cuts:
     valid: np.ndarray  # (B,) bool: a round, resolved ring through the seed (see optimal_cuts)
     members: np.ndarray  # (B,) points in the slice
     resolved: np.ndarray  # (B,) bool: the ring is at least 1.5 level spacings in radius
+    shaped: np.ndarray  # (B,) bool: the ring passes every test of `valid` but its size (members, spacings)
     # the grid points of each slice's connected part, CSR: member_idx[member_ptr[b]:member_ptr[b+1]]
     member_ptr: np.ndarray  # (B+1,)
     member_idx: np.ndarray  # (K,)
@@ -357,6 +358,7 @@ def optimal_cuts(
         near_c, far_c = _spread(dist_c, conn)
         inward &= (near_c >= ROUND[0] * radius) & (far_c <= ROUND[1] * radius)
         out["valid"].append(resolved & inward & clear1 & clear2)
+        out["shaped"].append(inward & clear1 & clear2)
         out["resolved"].append(radius >= 1.5 * link / 2.0)
         out["members"].append(count)
     if not out["centre"]:

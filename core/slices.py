@@ -16,7 +16,7 @@ from typing import Callable
 
 import numpy as np
 
-from .cutting import Cuts, frame, optimal_cuts
+from .cutting import MIN_MEMBERS, Cuts, frame, optimal_cuts
 from .errors import SliceRigError
 from .levels import Level
 from .neighbours import Grid, csr_rows, run_positions
@@ -67,13 +67,15 @@ def _cut_with_retries(levels: list[Level], params: SkeletonParams, seeds: np.nda
     one level coarser with twice the ball (`grow_in_place`: on the same level while the
     ball is at most _WIDEST_BALL spacings, and as often as it takes), and a ring too small
     for its level's spacing one level finer; at or below `floor` (per seed, the level of
-    the scan's own sampling) a copy of such a seed also goes one level coarser. Returns
-    (seed ids, cuts, level) groups of accepted slices."""
+    the scan's own sampling) a copy of such a seed also goes one level coarser, where its
+    ring may be narrower than a valid ring there. Returns (seed ids, cuts, level) groups
+    of accepted slices."""
     level, radius = level.copy(), radius.copy()
     floor = np.zeros(len(seeds), np.int64) if floor is None else floor
     went_up = np.zeros(len(seeds), bool)  # a seed moves one way only: no ping-pong
     went_down = np.zeros(len(seeds), bool)
     origin = np.arange(len(seeds))  # the seed each (copied) entry stands for
+    copied = np.zeros(len(seeds), bool)
     accepted = []
     pending = np.arange(len(seeds))
     for _ in range(6):
@@ -102,6 +104,9 @@ def _cut_with_retries(levels: list[Level], params: SkeletonParams, seeds: np.nda
             cuts = optimal_cuts(lvl.grid, lvl.normals, lvl.border, seeds[ids], lvl.normals[at], rho, lam,
                                 params.angle_step, LINK * lvl.spacing, check)
             ok = cuts.closed & cuts.valid
+            # a copy's level is coarser than its ring by design: its ring need not span 1.5
+            # spacings, only be round, through its seed and of MIN_MEMBERS points
+            ok |= cuts.closed & cuts.shaped & copied[ids] & (cuts.members >= MIN_MEMBERS)
             if ok.any():
                 accepted.append((origin[ids[ok]], cuts.take(ok), int(lv)))
             up = ~cuts.closed & (lv < len(levels) - 1) & (grow_in_place | ~went_up[ids])
@@ -118,6 +123,7 @@ def _cut_with_retries(levels: list[Level], params: SkeletonParams, seeds: np.nda
                 level = np.append(level, np.full(len(copy), lv + 1))
                 went_up, went_down = np.append(went_up, np.ones(len(copy), bool)), np.append(went_down, np.zeros(len(copy), bool))
                 origin = np.append(origin, origin[copy])
+                copied = np.append(copied, np.ones(len(copy), bool))
             grow, finer = ids[up], ids[down]
             radius[grow] = np.maximum(radius[grow], rho / params.ball) * 2.0
             level[grow] = np.maximum(lv + 1, _level_for(radius[grow], levels))

@@ -157,6 +157,29 @@ def test_a_noisy_tube_is_averaged_into_one_centred_chain(tube):
     assert float(np.median(off_axis)) < 0.1 * true_radius
 
 
+def _to_segments(points: np.ndarray, nodes: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """Each point's distance to the nearest of the segments (nodes[edges])."""
+    a, b = nodes[edges[:, 0]], nodes[edges[:, 1]]
+    ab = b - a
+    t = np.clip(np.einsum("pec,ec->pe", points[:, None] - a[None], ab) / np.maximum((ab * ab).sum(1), 1e-18), 0, 1)
+    return np.linalg.norm(points[:, None] - (a[None] + t[..., None] * ab[None]), axis=2).min(axis=1)
+
+
+def test_a_sparsely_sampled_thin_tail_is_followed_to_its_root():
+    """The non-uniform quadruped at sample seed 3 is sampled so sparsely at its tail's root
+    that rings there hold 3-8 points: the skeleton still follows the whole tail (every
+    stretch of it within half a tail radius), not a straight bridge under its curve."""
+    sample = make_sample("quadruped", "nonuniform", 20_000, seed=3)
+    sk = extract_skeleton(sample.points)
+    t = sample.truth
+    tail = np.flatnonzero(np.isclose(t.radius[t.edges].mean(axis=1), 0.02))
+    assert len(tail) > 10
+    s = np.linspace(0.0, 1.0, 8)[:, None, None]
+    along = (t.nodes[t.edges[tail, 0]] * (1 - s) + t.nodes[t.edges[tail, 1]] * s).reshape(-1, 3)
+    covered = _to_segments(along, sk.nodes, sk.edges) <= 0.5 * 0.02
+    assert covered.mean() >= 0.97, f"only {covered.mean():.0%} of the tail within half a radius"
+
+
 @pytest.mark.parametrize("shape", ["tube", "y_branch"])
 def test_result_is_a_tree_with_consistent_arrays(shape, tube, y_branch):
     sample, sk = (tube[0], tube[1]) if shape == "tube" else y_branch
