@@ -22,6 +22,7 @@ TRIM, TRIM_MIN = 1.0, 0.25  # radii of a chain's end dropped before its tip is e
 TIP_ANGLE = 20.0  # degrees: an end's nodes are kept where their slices and the nodes beyond keep to the chain
 AXIS_FIT = 4.0  # a branch axis at a junction is fitted over this many of its radii (at least the reach) ...
 BENT = 1.3  # ... or 2 or 3 times that while a quadratic explains its nodes no better than by this factor
+BLEND = 2.0  # a straight branch's nodes from 1 to this many reaches out of a junction are eased onto its axis
 TIP_BAND = 0.5  # a tip is the middle of the points within this many radii of the shape's end
 RECENTRE = 0.5  # a chain point moves to the median centre of the slices within this many radii
 ACROSS = 0.8  # ... that run across the chain there (|cos| of plane normal and chain tangent)
@@ -330,28 +331,28 @@ def place_junctions(pos: np.ndarray, rad: np.ndarray, adj: list[set[int]]) -> tu
             fitted = _straight_axis(q, arc, big, float(np.median(rad[path])))
             if fitted is None:
                 continue
-            c, d = fitted
+            c, d, long = fitted
             w = float(np.median(rad[path])) ** 2  # thick axes are sure
             m = np.eye(3) - np.outer(d, d)
             a += w * m
             b += w * (m @ c)
-            lines[(j, path[1])] = (c, d, w)
+            lines[(j, path[1])] = (c, d, w, long)
         if len(lines) < 3 or np.linalg.cond(a) > 1e6:  # two axes alone meet anywhere along a bend
             continue
         x = np.linalg.solve(a, b)
         # the axes must really meet there: spurious junctions between the turns of a coil
         # have axes that pass each other far apart
-        miss = sum(w * float(np.sum(((np.eye(3) - np.outer(d, d)) @ (x - c)) ** 2)) for c, d, w in lines.values())
-        miss = np.sqrt(miss / sum(w for _, _, w in lines.values()))
+        miss = sum(w * float(np.sum(((np.eye(3) - np.outer(d, d)) @ (x - c)) ** 2)) for c, d, w, _ in lines.values())
+        miss = np.sqrt(miss / sum(w for _, _, w, _ in lines.values()))
         if np.linalg.norm(x - pos[j]) <= 2.0 * big and miss <= 0.5 * big:
             pos[j] = x
             reach[j] = big
-            for key, (c, d, w) in lines.items():
+            for key, (c, d, w, long) in lines.items():
                 # the branch leaves along the thickest other branch's axis (a leg turns
                 # down from the spine; a tail curving away from the torso's end does so
                 # where its axis meets the torso's, not above the hip)
                 parent = max((v for k, v in lines.items() if k != key), key=lambda v: v[2])
-                axes[key] = (c, d, parent[0], parent[1])
+                axes[key] = (c, d, parent[0], parent[1], long)
     return reach, axes
 
 
@@ -384,12 +385,13 @@ def _bent(q: np.ndarray, c: np.ndarray, d: np.ndarray) -> bool:
     return float(np.sum(lateral ** 2)) > BENT ** 2 * float(np.sum(rest ** 2)) + 1e-18
 
 
-def _straight_axis(q: np.ndarray, arc: np.ndarray, start: float, r: float) -> tuple[np.ndarray, np.ndarray] | None:
-    """A branch's axis line (point, unit direction) out of a junction: fitted to its
-    nodes from arc length `start` over AXIS_FIT of its radii `r` (at least `start`), and
-    over twice and three times that while the branch stays straight (_bent) or the fit
-    has fewer than 6 nodes: a longer fit of a straight leg tilts less, of a curving tail
-    it would be a chord, but 3 or 4 nodes of a thin noisy tail tilt it by 6 degrees."""
+def _straight_axis(q: np.ndarray, arc: np.ndarray, start: float, r: float) -> tuple[np.ndarray, np.ndarray, bool] | None:
+    """A branch's axis line out of a junction (point, unit direction, whether the branch
+    was found straight): fitted to its nodes from arc length `start` over AXIS_FIT of its
+    radii `r` (at least `start`), and over twice and three times that while the branch
+    stays straight (_bent) or the fit has fewer than 6 nodes: a longer fit of a straight
+    leg tilts less, of a curving tail it would be a chord, but 3 or 4 nodes of a thin
+    noisy tail tilt it by 6 degrees."""
     best, count = None, 0
     base = max(AXIS_FIT * r, start)
     for k in (1, 2, 3):
@@ -399,7 +401,7 @@ def _straight_axis(q: np.ndarray, arc: np.ndarray, start: float, r: float) -> tu
         c, d, kept = _line(q[sel])
         if count >= 6 and _bent(kept, c, d):
             break
-        best, count = (c, d), len(kept)
+        best, count = (c, d, count >= 6), len(kept)
     return best
 
 
@@ -655,7 +657,15 @@ def build_tree(slice_centre: np.ndarray, slice_normal: np.ndarray, slice_radius:
             lines = axes.get((j, path[1] if end == 0 else path[-2]))
             if lines is not None:
                 drawn.append(j)
-            bend = _join_axis(p[0], p[first], lines)
+                if lines[4]:
+                    # a straight branch's nodes just beyond the reach still lean towards the
+                    # parent (a leg's top, in the torso's wall): eased onto its axis
+                    c, d = lines[0], lines[1]
+                    dist = np.linalg.norm(p[first:] - p[0], axis=1)
+                    wgt = np.clip((BLEND * reroute[j] - dist) / ((BLEND - 1.0) * reroute[j]), 0.0, 1.0)[:, None]
+                    on = c + ((p[first:] - c) @ d)[:, None] * d
+                    p[first:] += wgt * (on - p[first:])
+            bend = _join_axis(p[0], p[first], None if lines is None else lines[:4])
             p = np.vstack([p[:1], bend, p[first:]])
             r = np.concatenate([r[:1], np.interp(np.linspace(0, 1, len(bend) + 2)[1:-1], [0, 1], [r[0], r[first]]),
                                 r[first:]])
