@@ -98,12 +98,13 @@ def test_a_straight_branch_axis_is_fitted_long_and_a_curving_one_short():
     arc = np.arange(0.0, 0.6, r / 2)
     leg = np.stack([np.zeros_like(arc), np.zeros_like(arc), -arc], axis=1) + rng.normal(0, 0.05 * r, (len(arc), 3))
     leg[12] += [0.4 * r, 0.0, 0.0]  # a stray node
-    c, d = _straight_axis(leg, arc, 0.1, r)
-    assert abs(d[2]) > np.cos(np.radians(1.0))
+    c, d, straight = _straight_axis(leg, arc, 0.1, r)
+    assert straight and abs(d[2]) > np.cos(np.radians(1.0))
     # a tail on a circle of radius 10 r, leaving along +x
     bend = 10 * r
     tail = np.stack([bend * np.sin(arc / bend), np.zeros_like(arc), bend * (np.cos(arc / bend) - 1)], axis=1)
-    c, d = _straight_axis(tail, arc, 0.1, r)
+    c, d, straight = _straight_axis(tail, arc, 0.1, r)
+    assert not straight
     mid = 0.1 + 0.5 * 4 * r  # the middle of the first stretch: 4 radii from the start
     tangent = np.array([np.cos(mid / bend), 0.0, -np.sin(mid / bend)])
     assert abs(d @ tangent) > np.cos(np.radians(2.0))
