@@ -660,11 +660,11 @@ def build_tree(slice_centre: np.ndarray, slice_normal: np.ndarray, slice_radius:
                 if lines[4]:
                     # a straight branch's nodes just beyond the reach still lean towards the
                     # parent (a leg's top, in the torso's wall): eased onto its axis
-                    c, d = lines[0], lines[1]
-                    dist = np.linalg.norm(p[first:] - p[0], axis=1)
+                    # (never the chain's far end: a junction shared with other chains)
+                    c, d, near = lines[0], lines[1], p[first:-1]
+                    dist = np.linalg.norm(near - p[0], axis=1)
                     wgt = np.clip((BLEND * reroute[j] - dist) / ((BLEND - 1.0) * reroute[j]), 0.0, 1.0)[:, None]
-                    on = c + ((p[first:] - c) @ d)[:, None] * d
-                    p[first:] += wgt * (on - p[first:])
+                    near += wgt * (c + ((near - c) @ d)[:, None] * d - near)
             bend = _join_axis(p[0], p[first], None if lines is None else lines[:4])
             p = np.vstack([p[:1], bend, p[first:]])
             r = np.concatenate([r[:1], np.interp(np.linspace(0, 1, len(bend) + 2)[1:-1], [0, 1], [r[0], r[first]]),
