@@ -327,7 +327,7 @@ def place_junctions(pos: np.ndarray, rad: np.ndarray, adj: list[set[int]]) -> tu
         lines = {}
         for path in paths:
             q = pos[path]
-            arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(q, axis=0), axis=1))])
+            arc = _arc(q)
             fitted = _straight_axis(q, arc, big, float(np.median(rad[path])))
             if fitted is None:
                 continue
@@ -493,9 +493,13 @@ def chains(adj: list[set[int]]) -> list[list[int]]:
 # ----------------------------------------------------------------------------- chains
 
 
+def _arc(p: np.ndarray) -> np.ndarray:
+    """Arc length from the first point of a polyline to each of its points."""
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+
+
 def _resample(p: np.ndarray, r: np.ndarray, step: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
-    seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
+    s = _arc(p)
     total = s[-1]
     n = max(int(np.ceil(total / max(float(np.mean(step)), 1e-12))), 1)
     t = np.linspace(0.0, total, n + 1)
@@ -542,7 +546,7 @@ def _unreliable_end(q: np.ndarray, node_axis: np.ndarray, r: float) -> float:
     least TRIM_MIN and at most TRIM radii. A flat end's last slices follow a bend to the
     end (a muzzle turning down); a rounded or open end's are tilted across it, their
     nodes curl."""
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(q, axis=0), axis=1))])
+    s = _arc(q)
     cone = np.cos(np.radians(TIP_ANGLE))
     for i in np.flatnonzero(s <= TRIM * r):
         ahead = np.flatnonzero(s >= s[i] + 0.5 * r)
@@ -680,7 +684,7 @@ def build_tree(slice_centre: np.ndarray, slice_normal: np.ndarray, slice_radius:
             # slices near a tip may no longer be cross-sections: trim those, then extend
             raw = path if end == 0 else path[::-1]
             cut = _unreliable_end(pos[raw], axis[raw], float(rad[n]))
-            s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+            s = _arc(p)
             if end == -1:
                 s = s[-1] - s
             keep = s >= min(cut, 0.3 * s.max())
