@@ -2,7 +2,7 @@
 """Command line: `python -m slice_rig COMMAND ...`.
 
     skeleton IN OUT.json [--thickness L] [--angle-step DEG]
-        Curve-skeleton of a point file (PLY, OFF, OBJ, XYZ) as JSON
+        Curve-skeleton of a scan file (PLY, OFF, OBJ, glTF, XYZ; faces are used) as JSON
         {"nodes": [[x,y,z],...], "edges": [[i,j],...], "radius": [...]}.
     rig INPUT... --out DIR [--jobs N] [--animate]
         Rig scan files and folders headless through bpy (pipeline/batch.py): writes
@@ -26,7 +26,7 @@ def _cmd_skeleton(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from .core.params import SkeletonParams
-    from .core.pointio import read_points, write_skeleton_json
+    from .core.pointio import read_scan, write_skeleton_json
     from .core.skeleton import extract_skeleton
 
     start = time.perf_counter()
@@ -36,9 +36,10 @@ def _cmd_skeleton(args: argparse.Namespace) -> int:
     if args.angle_step is not None:
         params = replace(params, angle_step=args.angle_step)
     params.check()  # before reading: a bad option fails at once
-    points, normals = read_points(args.input)
-    skeleton = extract_skeleton(points, normals, params)
+    scan = read_scan(args.input)
+    skeleton = extract_skeleton(scan.points, scan.normals, params, faces=scan.faces)
     write_skeleton_json(args.output, skeleton)
+    points = scan.points
     print(f"{args.input}: {len(points)} points -> {len(skeleton.nodes)} nodes, "
           f"{skeleton.junctions} junctions, {skeleton.ends} ends, "
           f"{time.perf_counter() - start:.2f} s (extraction {skeleton.seconds:.2f} s) -> {args.output}",
@@ -61,9 +62,9 @@ def _parser() -> argparse.ArgumentParser:
     commands.required = True
 
     sk = commands.add_parser("skeleton", help="point file -> curve-skeleton JSON",
-                             description="Read a point file (PLY, OFF, OBJ, XYZ), extract its curve-skeleton "
+                             description="Read a scan file (PLY, OFF, OBJ, glTF, XYZ; a mesh's faces are sampled), extract its curve-skeleton "
                                          "and write it as JSON (nodes, edges, radius).")
-    sk.add_argument("input", metavar="IN", help="point file: .ply, .off, .obj or .xyz")
+    sk.add_argument("input", metavar="IN", help="scan file: .ply, .off, .obj, .glb, .gltf or .xyz")
     sk.add_argument("output", metavar="OUT.json", help="where to write the skeleton")
     sk.add_argument("--thickness", type=float, metavar="L",
                     help="slab thickness in scene units (default: automatic, from the point spacing)")

@@ -87,3 +87,14 @@ def scatter_png(path, points, skeleton_nodes=None, skeleton_edges=None, view="si
             for x, y in xy[kind]:
                 draw.ellipse([x - rad, y - rad, x + rad, y + rad], fill=colour)
     picture.save(path)
+
+
+def view_frame(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(centre, rotation) for the "side" view: the scan's own axes, the longest extent
+    along screen x, the next along screen up and the thinnest as depth (scans are
+    usually axis-aligned, so this keeps them upright more often than PCA would)."""
+    order = np.argsort(np.ptp(points, axis=0))[::-1]  # longest, middle, thinnest
+    rot = np.eye(3)[[order[0], order[2], order[1]]]  # rows -> scene x, y (depth), z (up)
+    if np.linalg.det(rot) < 0:
+        rot[1] = -rot[1]
+    return points.mean(axis=0), rot

@@ -2,14 +2,12 @@
 """Skeleton benchmark: quality on the synthetic shapes, real scans, speed and memory.
 
     python -m slice_rig.benchmarks.skeleton [--points 20000] [--shapes ...] [--variants ...]
-                                            [--out DIR] [--real] [--speed] [--no-table]
+                                            [--out DIR] [--speed] [--no-table]
 
 - table (default): every synthetic shape x variant of core.samples, scored with
   benchmarks.metrics.evaluate against its ground truth and the targets below; printed
   as Markdown, ready to paste into the README.
-- --real: the third-party scans in ../shared/data next to the repository (skipped with
-  a message when absent): counts, seconds, a PNG of the skeleton over the cloud, and the
-  distance to the reference skeleton where the data set has one.
+- real scans: see benchmarks/realdata.py.
 - --speed: median of 3 runs at 100k and 1M points (quadruped, clean), each size in its
   own subprocess so that its peak RSS is its own, against the speed and memory targets.
 """
@@ -30,31 +28,17 @@ import numpy as np
 
 from ..core.errors import SliceRigError
 from ..core.params import SkeletonParams
-from ..core.pointio import read_points
 from ..core.samples import SHAPES, VARIANTS, make_sample
 from ..core.skeleton import extract_skeleton
-from .metrics import _nearest_on_segments, evaluate
+from .metrics import evaluate
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
-DATA_DIR = REPO_ROOT.parent / "shared" / "data"
 OUT_DIR = REPO_ROOT / "benchmarks" / "out"
 
 # variant: (centredness mean <=, completeness >=); topology must be exact for all.
 TARGETS = {"clean": (0.05, 0.97), "noise": (0.05, 0.97), "hole": (0.12, 0.90), "nonuniform": (0.08, 0.95)}
 # points: (median seconds <=, peak memory bytes < or None)
 SPEED_TARGETS = {100_000: (5.0, None), 1_000_000: (40.0, 2 * 1024**3)}
-
-# Real scans: file, reference skeleton (or None). See ../shared/data/README.md.
-REAL_SHAPES = [
-    ("camel3n.off", None),
-    ("woman_11690.off", None),
-    ("horse1_0.5.off", None),
-    ("tree_small.off", None),
-    ("wolf.obj", "wolf.graph"),
-    ("octopus.obj", "octopus.graph"),
-    ("elephant.obj", "elephant.tgf"),
-]
-
 
 def _pictures_available() -> str | None:
     """None when benchmarks.render can run, else why not."""
@@ -63,17 +47,6 @@ def _pictures_available() -> str | None:
     except ImportError:
         return "pictures skipped: Pillow is not installed (pip install pillow)"
     return None
-
-
-def _parts(count: int, edges: np.ndarray) -> int:
-    from .metrics import _components
-
-    return _components(count, np.asarray(edges, np.int64).reshape(-1, 2))
-
-
-def _degrees(count: int, edges: np.ndarray) -> tuple[int, int]:
-    degree = np.bincount(np.asarray(edges, np.int64).ravel(), minlength=count)
-    return int((degree >= 3).sum()), int((degree == 1).sum())
 
 
 # ------------------------------------------------------------------------------ synthetic
@@ -146,116 +119,6 @@ def synthetic_table(rows: list[dict]) -> str:
 
 
 # ----------------------------------------------------------------------------------- real
-
-
-def read_reference(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """Reference skeleton: GEL .graph (`n x y z`, `c i j` 0-based) or TGF (1-based `i x y z`
-    joints, a `#` line, then `a b` bones)."""
-    nodes, edges = [], []
-    text = path.read_text().splitlines()
-    if path.suffix == ".tgf":
-        section = 0
-        for line in text:
-            words = line.split()
-            if not words:
-                continue
-            if words[0] == "#":
-                section += 1
-                continue
-            if section == 0:
-                nodes.append([float(w) for w in words[1:4]])
-            elif section == 1:
-                edges.append([int(words[0]) - 1, int(words[1]) - 1])
-    else:
-        for line in text:
-            words = line.split()
-            if words[:1] == ["n"]:
-                nodes.append([float(w) for w in words[1:4]])
-            elif words[:1] == ["c"]:
-                edges.append([int(words[1]), int(words[2])])
-    return np.array(nodes, float).reshape(-1, 3), np.array(edges, np.int64).reshape(-1, 2)
-
-
-def skeleton_distance(nodes_a, edges_a, nodes_b, edges_b, spacing: float) -> float:
-    """Mean distance from dense samples of skeleton a's edges to skeleton b's edges."""
-    if len(edges_a) == 0 or len(edges_b) == 0:
-        return float("inf")
-    a, b = nodes_a[edges_a[:, 0]], nodes_a[edges_a[:, 1]]
-    pieces = np.maximum(1, np.ceil(np.linalg.norm(b - a, axis=1) / spacing)).astype(np.int64)
-    edge = np.repeat(np.arange(len(edges_a)), pieces)
-    frac = (np.arange(len(edge)) - (np.cumsum(pieces) - pieces)[edge] + 0.5) / pieces[edge]
-    samples = a[edge] + frac[:, None] * (b - a)[edge]
-    d, _, _ = _nearest_on_segments(samples, nodes_b[edges_b[:, 0]], nodes_b[edges_b[:, 1]])
-    return float(d.mean())
-
-
-def _view_frame(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(centre, rotation) for the "side" view: the scan's own axes, the longest extent
-    along screen x, the next along screen up and the thinnest as depth (scans are
-    usually axis-aligned, so this keeps them upright more often than PCA would)."""
-    order = np.argsort(np.ptp(points, axis=0))[::-1]  # longest, middle, thinnest
-    rot = np.eye(3)[[order[0], order[2], order[1]]]  # rows -> scene x, y (depth), z (up)
-    if np.linalg.det(rot) < 0:
-        rot[1] = -rot[1]
-    return points.mean(axis=0), rot
-
-
-def run_real(data_dir: Path, out_dir: Path, params: SkeletonParams) -> str:
-    if not data_dir.is_dir():
-        return f"Real shapes skipped: {data_dir} not found (it sits next to the repository, never inside it)."
-    no_pictures = _pictures_available()
-    lines = ["| shape | N | normals | s | nodes | junctions | ends | parts | ref junctions | ref ends "
-             "| ours->ref | ref->ours | picture |",
-             "|---|--:|---|--:|--:|--:|--:|--:|--:|--:|--:|--:|---|"]
-    for name, ref_name in REAL_SHAPES:
-        path = data_dir / name
-        if not path.exists():
-            lines.append(f"| {name} | | | | | | | | | | | | missing |")
-            continue
-        try:
-            points, normals = read_points(path)
-            start = time.perf_counter()
-            sk = extract_skeleton(points, normals, params)
-            seconds = time.perf_counter() - start
-        except Exception as ex:
-            lines.append(f"| {name} | | | | | | | | | | | | ERROR {type(ex).__name__}: {str(ex)[:80]} |")
-            print(f"  {name}: {ex}", file=sys.stderr)
-            continue
-        junctions, ends = _degrees(len(sk.nodes), sk.edges)
-        cells = [name, str(len(points)), "yes" if normals is not None else "no", f"{seconds:.1f}", str(len(sk.nodes)),
-                 str(junctions), str(ends), str(_parts(len(sk.nodes), sk.edges))]
-        if ref_name and (data_dir / ref_name).exists():
-            ref_nodes, ref_edges = read_reference(data_dir / ref_name)
-            rj, re = _degrees(len(ref_nodes), ref_edges)
-            diag = float(np.linalg.norm(np.ptp(points, axis=0)))
-            there = skeleton_distance(sk.nodes, sk.edges, ref_nodes, ref_edges, diag / 1000) / diag
-            back = skeleton_distance(ref_nodes, ref_edges, sk.nodes, sk.edges, diag / 1000) / diag
-            cells += [str(rj), str(re), f"{there:.4f}", f"{back:.4f}"]
-        else:
-            ref_nodes = ref_edges = None
-            cells += ["", "", "", ""]
-        picture = no_pictures or ""
-        if no_pictures is None:
-            from .render import scatter_png
-
-            centre, rot = _view_frame(points)
-            picture = f"real_{path.stem}.png"
-            scatter_png(out_dir / picture, (points - centre) @ rot.T, (sk.nodes - centre) @ rot.T, sk.edges,
-                        view="side")
-            if ref_nodes is not None:
-                ref_picture = f"real_{path.stem}_reference.png"
-                scatter_png(out_dir / ref_picture, (points - centre) @ rot.T, (ref_nodes - centre) @ rot.T,
-                            ref_edges, view="side")
-                picture += f", {ref_picture}"
-        cells.append(picture)
-        lines.append("| " + " | ".join(cells) + " |")
-        print(f"  {name}: {seconds:.1f} s, {len(sk.nodes)} nodes, {junctions} junctions, {ends} ends",
-              file=sys.stderr)
-    lines.append("")
-    lines.append("ours->ref / ref->ours: mean distance from one skeleton's edges to the other's, over the "
-                 "bounding-box diagonal of the cloud. The references come from other methods or an artist; "
-                 f"they are a comparison, not a ground truth. Pictures in {out_dir}.")
-    return "\n".join(lines)
 
 
 # ---------------------------------------------------------------------------------- speed
@@ -356,8 +219,6 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=OUT_DIR, help=f"pictures, results and caches (default {OUT_DIR})")
     p.add_argument("--pictures", action="store_true", help="also save a PNG of every synthetic result")
     p.add_argument("--no-table", action="store_true", help="skip the synthetic table")
-    p.add_argument("--real", action="store_true", help="run on the real scans in ../shared/data")
-    p.add_argument("--data", type=Path, default=DATA_DIR, help=f"folder of the real scans (default {DATA_DIR})")
     p.add_argument("--speed", action="store_true", help="time and measure memory at 100k and 1M points")
     p.add_argument("--speed-sizes", type=int, nargs="+", default=sorted(SPEED_TARGETS), metavar="N",
                    help="point counts for --speed (default 100000 1000000)")
@@ -401,10 +262,6 @@ def main(argv: list[str] | None = None) -> int:
         rows = run_synthetic(args.shapes, args.variants, args.points, args.seed, params, args.with_normals, pictures)
         print(synthetic_table(rows) + "\n", flush=True)
         (args.out / "synthetic.json").write_text(json.dumps(rows, indent=1))
-
-    if args.real:
-        print("## Real scans\n", flush=True)
-        print(run_real(args.data, args.out, params) + "\n", flush=True)
 
     if args.speed:
         print(f"## Speed and memory (median of {args.repeats})\n", flush=True)

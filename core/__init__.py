@@ -16,7 +16,7 @@ _EXPORTS = {
     "Skeleton": "skeleton",
     "extract_skeleton": "skeleton",
     "validate_points": "skeleton",
-    "read_points": "pointio",
+    "read_scan": "pointio",
     "write_ply": "pointio",
     "write_skeleton_json": "pointio",
     "make_sample": "samples",

@@ -3,17 +3,19 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable
 
 import numpy as np
 
+from .condition import condition
 from .errors import Cancelled, SliceRigError
-from .graph import build_tree
+from .graph import Tree, build_tree, minimum_spanning_forest
 from .levels import build_levels
 from .neighbours import Grid, csr_rows, run_positions
 from .params import SkeletonParams
-from .slices import find_slices
+from .slices import Slices, find_slices
+from .thin import ThinParts, follow_thin
 
 MIN_POINTS = 200
 
@@ -55,8 +57,9 @@ class Skeleton:
         return np.bincount(self.edges.ravel(), minlength=len(self.nodes))
 
 
-def validate_points(points: np.ndarray, normals: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
-    """Checked float64 copies, or SliceRigError saying what is wrong and what to do."""
+def validate_points(points: np.ndarray, faces: np.ndarray | None = None) -> np.ndarray:
+    """A checked float64 copy of the points, or SliceRigError saying what is wrong and what
+    to do. With faces, fewer points will do: the triangles are sampled."""
     p = np.asarray(points, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 3:
         raise SliceRigError(f"Points must be an (N, 3) array of x, y, z; got shape {p.shape}.")
@@ -66,44 +69,45 @@ def validate_points(points: np.ndarray, normals: np.ndarray | None = None) -> tu
     if bad.any():
         raise SliceRigError(f"{int(bad.sum())} of {len(p)} points have NaN or infinite coordinates. "
                             "Remove them (e.g. Mesh > Clean Up) and try again.")
+    if faces is not None and len(faces) and len(p) >= 4:
+        return p
     if len(p) < MIN_POINTS:
         raise SliceRigError(f"Only {len(p)} points: the cutting planes need at least {MIN_POINTS}. "
                             "Use a denser scan or subdivide the mesh.")
+    return p
+
+
+def _check_solid(p: np.ndarray) -> None:
+    """A line or a flat sheet has no cross-section (checked on the relative coordinates)."""
     centred = p - p.mean(axis=0)
     sv = np.linalg.svd(centred[:: max(1, len(p) // 20000)], compute_uv=False)
+    if len(p) < MIN_POINTS:
+        raise SliceRigError(f"Only {len(p)} distinct points: the cutting planes need at least {MIN_POINTS}. "
+                            "Use a denser scan or subdivide the mesh.")
     if sv[0] <= 0 or sv[1] < 1e-6 * sv[0]:
         raise SliceRigError("All points lie on one line: there is no cross-section to cut. "
                             "Slice Rig needs a scan of a solid, tube-like shape.")
     if sv[2] < 1e-6 * sv[0]:
         raise SliceRigError("All points lie on one plane: a flat sheet has no cross-section to cut. "
                             "Slice Rig needs a scan of a solid, tube-like shape.")
-    n = None
-    if normals is not None:
-        n = np.asarray(normals, dtype=np.float64)
-        if n.shape != p.shape:
-            raise SliceRigError(f"Normals must match the points: {n.shape} vs {p.shape}.")
-        length = np.linalg.norm(n, axis=1)
-        if not np.all(np.isfinite(length)) or np.any(length < 1e-12):
-            n = None  # unusable normals are estimated again, never trusted half-way
-        else:
-            n = n / length[:, None]
-    return p, n
 
 
 def extract_skeleton(points: np.ndarray, normals: np.ndarray | None = None,
                      params: SkeletonParams = SkeletonParams(), progress: Progress | None = None,
-                     cancel: Callable[[], bool] | None = None, seed: int = 0) -> Skeleton:
-    """Curve-skeleton of a tube-like cloud by optimal cutting planes.
+                     cancel: Callable[[], bool] | None = None, seed: int = 0,
+                     faces: np.ndarray | None = None) -> Skeleton:
+    """Curve-skeleton of a tube-like scan by optimal cutting planes.
 
-    `progress(fraction, message)` is called as the work advances; `cancel()` is polled
-    between batches (well under a second apart) and, when it returns True, the work
-    stops with `Cancelled`. Normals are optional (unoriented is fine): the planes are
-    evaluated on a subsample whose normals are estimated by PCA either way, which is what
-    keeps noisy scans from steering the sweeps.
+    `faces` (F,3), when the scan is a mesh, are sampled by area (core/condition.py), so a
+    coarse tessellation still gives every cross-section a ring of points. `progress(fraction,
+    message)` is called as the work advances; `cancel()` is polled between batches (well
+    under a second apart) and, when it returns True, the work stops with `Cancelled`.
+    `normals` are accepted and not needed: the planes are evaluated on a subsample whose
+    normals are estimated by PCA either way, which keeps noisy scans from steering the sweeps.
     """
     start = time.perf_counter()
     params.check()
-    p, _ = validate_points(points, normals)
+    p = validate_points(points, faces)
     report = progress or (lambda f, m: None)
 
     def check() -> None:
@@ -111,28 +115,68 @@ def extract_skeleton(points: np.ndarray, normals: np.ndarray | None = None,
             raise Cancelled()
 
     rng = np.random.default_rng(seed)
-    report(0.0, "indexing points")
-    levels, voxel, noisy = build_levels(p, params.max_points, params.neighbours, rng)
+    report(0.0, "conditioning points")
+    cond = condition(p, faces, rng)
+    _check_solid(cond.points)
+    check()
+    if params.thickness is not None:  # scene units -> the relative frame
+        params = replace(params, thickness=params.thickness / cond.scale)
+    report(0.02, "indexing points")
+    levels, voxel, noisy = build_levels(cond.points, params.max_points, params.neighbours, rng)
     check()
     slices = find_slices(levels, params, report, check)
     spacing = np.array([lv.spacing for lv in levels])
 
     report(0.8, "building the skeleton tree")
     check()
-    tree = build_tree(slices.centre, slices.normal, slices.radius, slices.level, spacing, slices.member_ptr,
-                      slices.member_idx, levels[0].points, params.prune, params.merge, params.smooth)
+    base = levels[0]
+    if len(slices.centre):
+        tree = build_tree(slices.centre, slices.normal, slices.radius, slices.level, spacing, slices.member_ptr,
+                          slices.member_idx, base.points, params.prune, params.merge, params.smooth)
+    else:
+        tree = Tree(np.zeros((0, 3)), np.zeros((0, 2), np.int64), np.zeros(0))
+    report(0.85, "following thin parts")
+    check()
+    thin = follow_thin(base.points, base.spacing, slices.reached, tree.nodes, tree.edges, tree.radius)
+    tree, slices = _with_thin(tree, slices, thin)
+    if len(tree.edges) == 0:
+        raise SliceRigError("No cross-section closed around any seed and no part could be followed along its "
+                            "points: the shape is not tubular at any scale the points resolve. Check that the "
+                            "object is a scan of a body, limb, plant or pipe.")
 
     # every slice belongs to the nearest node of the final tree
-    cell = max(float(np.median(tree.radius)), levels[0].spacing)
+    cell = max(float(np.median(tree.radius)), base.spacing)
     slice_node = Grid(tree.nodes, cell).knn(slices.centre, 1)[0][:, 0]
 
     report(0.9, "mapping slices to points")
-    point_ptr, point_idx, slice_ptr, slice_idx = _expand_members(slices.member_ptr, slices.member_idx, voxel, len(levels[0].points))
+    # input point -> its conditioned point -> that point's level-0 voxel
+    point_ptr, point_idx, slice_ptr, slice_idx = _expand_members(slices.member_ptr, slices.member_idx,
+                                                                 voxel[cond.of_input], len(levels[0].points))
     axis = _node_axes(tree.nodes, tree.edges)
     report(1.0, "done")
-    return Skeleton(tree.nodes, tree.edges, tree.radius, axis, slices.centre, slices.normal,
-                    slices.radius, slice_node, slice_ptr, slice_idx, point_ptr, point_idx,
+    k = cond.scale
+    return Skeleton(cond.to_world(tree.nodes), tree.edges, tree.radius * k, axis, cond.to_world(slices.centre),
+                    slices.normal, slices.radius * k, slice_node, slice_ptr, slice_idx, point_ptr, point_idx,
                     time.perf_counter() - start, noisy)
+
+
+def _with_thin(tree: Tree, slices: Slices, thin: ThinParts) -> tuple[Tree, Slices]:
+    """The slice skeleton with the thin parts added (their band pieces as nodes and as
+    slices), one tree per connected part."""
+    if not len(thin.nodes):
+        return tree, slices
+    k = len(tree.nodes)
+    nodes = np.vstack([tree.nodes, thin.nodes])
+    joins = np.stack([thin.attach[:, 1], thin.attach[:, 0] + k], axis=1)
+    edges = np.vstack([tree.edges, thin.edges + k, joins]).astype(np.int64)
+    edges = minimum_spanning_forest(nodes, edges, keep_first=len(tree.edges))
+    m = slices.member_ptr[-1]
+    return (Tree(nodes, edges, np.concatenate([tree.radius, thin.radius])),
+            Slices(np.vstack([slices.centre, thin.nodes]), np.vstack([slices.normal, thin.normal]),
+                   np.concatenate([slices.radius, thin.radius]),
+                   np.concatenate([slices.level, np.zeros(len(thin.nodes), slices.level.dtype)]),
+                   np.concatenate([slices.member_ptr, m + thin.member_ptr[1:]]),
+                   np.concatenate([slices.member_idx, thin.member_idx]), slices.reached))
 
 
 def _expand_members(ptr: np.ndarray, idx: np.ndarray, voxel: np.ndarray, n_vox: int):

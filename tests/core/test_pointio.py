@@ -10,7 +10,12 @@ import numpy as np
 import pytest
 
 from slice_rig.core.errors import SliceRigError
-from slice_rig.core.pointio import read_points, write_ply, write_skeleton_json
+from slice_rig.core.pointio import read_scan, write_ply, write_skeleton_json
+
+
+def read_points(path):
+    scan = read_scan(path)
+    return scan.points, scan.normals
 
 RNG = np.random.default_rng(7)
 POINTS = RNG.normal(size=(257, 3))

@@ -1,0 +1,122 @@
+"""Input conditioning, one stage before cutting: the cloud the planes are cut on.
+
+A scan arrives as it was made: meshes whose vertices repeat (triangle soups, unmerged UV
+seams, glTF's split vertices), coarse tessellations whose vertices are one or two radii
+apart along a thin part, stray points far from any surface, and coordinates in any unit
+at any distance from the origin. Here, and only here, that becomes a cloud the later
+stages can rely on:
+
+- coordinates relative to the scan: centred on its bounding box and divided by its
+  diagonal, so that scale (1e-5 to 1e6) and offset (to 1e9) never matter and float32
+  work downstream keeps its precision; results go back through `to_world`;
+- exact and near-exact duplicates (closer than MERGE of the diagonal) merged;
+- a mesh's triangles sampled uniformly by area, SAMPLES_PER_EDGE points along a typical
+  edge, so every cross-section holds a ring of points whatever the tessellation;
+- isolated points dropped: a point whose OUTLIER_K-th nearest neighbour is more than
+  OUTLIER times the typical such distance away belongs to no surface.
+
+Every input point keeps a place (`of_input`): its merged copy, or for a dropped outlier
+the nearest kept point, so binding still weights every original vertex.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import SliceRigError
+from .neighbours import Grid
+
+MERGE = 1e-6  # points closer than this share of the diagonal are one point
+SAMPLES_PER_EDGE = 3.0  # surface samples per typical (median) mesh edge length
+MESH_SAMPLES = (20_000, 300_000)  # least and most surface samples of a mesh
+OUTLIER_K = 4
+OUTLIER = 8.0
+
+
+@dataclass(frozen=True, eq=False)
+class Conditioned:
+    points: np.ndarray  # (M,3) relative coordinates: the first `vertices` are the merged input points
+    of_input: np.ndarray  # (N,) the conditioned point each input point is
+    vertices: int  # merged input points kept (the rest of `points` are surface samples)
+    offset: np.ndarray  # (3,) world = relative * scale + offset
+    scale: float
+    merged: int  # input points that were duplicates of another
+    outliers: int  # input points dropped as isolated
+    samples: int  # surface samples added from the faces
+
+    def to_world(self, p: np.ndarray) -> np.ndarray:
+        return np.asarray(p) * self.scale + self.offset
+
+
+def condition(points: np.ndarray, faces: np.ndarray | None, rng: np.random.Generator) -> Conditioned:
+    """The conditioned cloud of checked, finite points (N,3) and optional triangles (F,3)."""
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    offset = 0.5 * (lo + hi)
+    scale = float(np.linalg.norm(hi - lo))
+    if not np.isfinite(scale) or scale <= 0.0:
+        raise SliceRigError("All points are at one place: there is no shape to cut. "
+                            "Check that the object's vertices are not all merged into one.")
+    rel = (points - offset) / scale
+    if not np.all(np.isfinite(rel)):
+        raise SliceRigError("The coordinates are too large to compute with (beyond 1e300); "
+                            "scale the scan down and try again.")
+    # duplicates: one point per cell of MERGE (sorted keys, no per-point loop); rel + 1
+    # lies in [0.5, 1.5], so each cell index fits 21 bits and the key 63
+    ijk = np.floor((rel + 1.0) / MERGE).astype(np.int64)
+    key = (ijk[:, 0] * (2**21) + ijk[:, 1]) * (2**21) + ijk[:, 2]
+    _, first, of_input = np.unique(key, return_index=True, return_inverse=True)
+    of_input = of_input.ravel()
+    unique = rel[first]
+    kept, outliers = _isolated(unique)
+    if outliers:
+        # an outlier input point stands as its nearest kept point
+        new_id = np.cumsum(kept) - 1
+        nearest = Grid(unique[kept], _typical_gap(unique[kept]) * 4.0).knn(unique[~kept], 1)[0][:, 0]
+        new_id[~kept] = nearest
+        of_input = new_id[of_input]
+        unique = unique[kept]
+    samples = np.zeros((0, 3))
+    if faces is not None and len(faces):
+        samples = _surface_samples(rel, np.asarray(faces, np.int64), rng)
+    cloud = np.vstack([unique, samples]) if len(samples) else unique
+    return Conditioned(cloud, of_input, len(unique), offset, scale, len(points) - len(first), outliers, len(samples))
+
+
+def _typical_gap(points: np.ndarray) -> float:
+    """Median distance to the nearest other point (on a subset of at most 4000)."""
+    step = max(1, len(points) // 4000)
+    sub = points[::step]
+    cell = float(np.ptp(sub, axis=0).max()) / 20.0 or 1.0
+    d = Grid(sub, cell).knn(sub, 2)[1][:, 1]
+    return float(np.median(d)) * np.sqrt(len(sub) / len(points))
+
+
+def _isolated(points: np.ndarray) -> tuple[np.ndarray, int]:
+    """Which points to keep (not isolated) and how many were not."""
+    if len(points) <= 4 * OUTLIER_K:
+        return np.ones(len(points), bool), 0
+    gap = _typical_gap(points)
+    d = Grid(points, 2.0 * gap).knn(points, OUTLIER_K + 1)[1][:, OUTLIER_K]
+    keep = d <= OUTLIER * float(np.median(d))
+    return keep, int(np.sum(~keep))
+
+
+def _surface_samples(rel: np.ndarray, faces: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Points spread uniformly by area over the triangles, SAMPLES_PER_EDGE per typical
+    edge length (between MESH_SAMPLES)."""
+    a, b, c = rel[faces[:, 0]], rel[faces[:, 1]], rel[faces[:, 2]]
+    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    total = float(area.sum())
+    edges = np.linalg.norm(np.concatenate([b - a, c - b, a - c]), axis=1)
+    edge = float(np.median(edges[edges > 0])) if np.any(edges > 0) else 0.0
+    if total <= 0.0 or edge <= 0.0:
+        return np.zeros((0, 3))
+    h = edge / SAMPLES_PER_EDGE
+    count = int(np.clip(total / (h * h), *MESH_SAMPLES))
+    tri = rng.choice(len(faces), size=count, p=area / total)
+    u, v = rng.random(count), rng.random(count)
+    flip = u + v > 1.0
+    u[flip], v[flip] = 1.0 - u[flip], 1.0 - v[flip]
+    return a[tri] + u[:, None] * (b[tri] - a[tri]) + v[:, None] * (c[tri] - a[tri])

@@ -1,0 +1,270 @@
+"""Parts too thin for a ring: followed along the points' own line.
+
+Where the scan is sampled too coarsely for a slab to hold a ring (a tree's twigs in a
+lidar scan, a neuron's cables, a sparse tail) no cutting plane resolves and the slice
+skeleton stops. The points there still line up along the part. They are followed the way
+tree-scan tools follow branches: over a neighbour graph of the points, the geodesic
+distance from where the slice skeleton ends (or from one end of a part it never reached)
+is cut into bands BAND spacings wide; each connected piece of a band is a node at its
+points' centroid (the middle of the part there, for a ring of surface points and for a
+line of them alike), and pieces of consecutive bands that touch are joined. A fork shows
+as a band that falls into two pieces.
+
+Only points farther from the slice skeleton than COVERED of its local radius (plus
+COVERED_SPACINGS spacings) are followed; a run of them shorter than MIN_BANDS bands or
+with fewer than MIN_POINTS points is no part. Every band piece is also a slice of the
+result (centre, radius, its points), so binding sees these parts like any other.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .neighbours import Grid, run_positions
+
+BAND = 2.0  # band width of the geodesic distance, in level-0 spacings
+NEIGHBOURS = 8  # the neighbour graph links each point to this many nearest ...
+GAP = 4.0  # ... and a clump of them to another clump up to this many spacings away
+COVERED = 2.0  # a point within this many local radii of the slice skeleton is covered ...
+COVERED_SPACINGS = 2.0  # ... plus this many spacings
+MIN_POINTS = 12  # a run of uncovered points smaller than this is no part
+MIN_BANDS = 3  # ... and so is one shorter than this many bands
+LONG = 3.0  # ... or than this many times its widest piece's radius
+TWIG = 2.0  # a twig shorter than this many (fork radius + band) is scatter, pruned
+
+
+@dataclass(frozen=True)
+class ThinParts:
+    nodes: np.ndarray  # (T,3) band-piece centroids
+    radius: np.ndarray  # (T,)
+    normal: np.ndarray  # (T,3) the part's direction at each piece
+    edges: np.ndarray  # (E,2) among the new nodes (indices 0..T-1)
+    attach: np.ndarray  # (A,2) (new node, node of the slice skeleton) joins
+    member_ptr: np.ndarray  # (T+1,) level-0 points of each piece, CSR
+    member_idx: np.ndarray
+
+
+def _labels(n: int, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Connected-component label (the least index reached) of each of n items over the
+    edges (u, v): min-label spreading with pointer jumping, a few vectorised rounds."""
+    lab = np.arange(n)
+    if not len(u):
+        return lab
+    while True:
+        low = np.minimum(lab[u], lab[v])
+        new = lab.copy()
+        np.minimum.at(new, u, low)
+        np.minimum.at(new, v, low)
+        new = new[new]  # jump: a label's own label
+        while True:
+            jumped = new[new]
+            if np.array_equal(jumped, new):
+                break
+            new = jumped
+        if np.array_equal(new, lab):
+            return lab
+        lab = new
+
+
+def _geodesic(n: int, u: np.ndarray, v: np.ndarray, w: np.ndarray, source: np.ndarray) -> np.ndarray:
+    """Shortest-path length from the nearest of `source` over the symmetric edges (u, v, w),
+    by label-correcting sweeps (each a vectorised relaxation of the edges leaving the
+    points whose distance just fell)."""
+    dist = np.full(n, np.inf)
+    dist[source] = 0.0
+    order = np.argsort(u, kind="stable")
+    u, v, w = u[order], v[order], w[order]
+    ptr = np.concatenate([[0], np.cumsum(np.bincount(u, minlength=n))])
+    active = np.unique(source)
+    while len(active):
+        at = run_positions(ptr[active], ptr[active + 1] - ptr[active])
+        cand = dist[u[at]] + w[at]
+        target = v[at]
+        before = dist[target]
+        np.minimum.at(dist, target, cand)
+        active = np.unique(target[dist[target] < before])
+    return dist
+
+
+def _graph(points: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Symmetric edges (u, v, length): each point to its NEIGHBOURS nearest (no length
+    bound: a sparse or noisy stretch stays linked to its part), and a clump whose nearest
+    all lie within it (a tuft of leaves, a stretch of cable between two gaps in the scan)
+    to the nearest point of another clump up to GAP spacings away."""
+    grid = Grid(points, 2.0 * spacing)
+    idx, dist = grid.knn(points, NEIGHBOURS + 1)
+    u = np.repeat(np.arange(len(points)), idx.shape[1] - 1)
+    v, w = idx[:, 1:].ravel(), dist[:, 1:].ravel()
+    for _ in range(2):
+        lab = _labels(len(points), u, v)
+        size = np.bincount(lab, minlength=len(points))
+        small = np.flatnonzero(size[lab] < size.max())
+        if not len(small):
+            break
+        ptr, near = grid.radius(points[small], GAP * spacing)
+        rows = np.repeat(small, np.diff(ptr))
+        other = lab[near] != lab[rows]
+        rows, near = rows[other], near[other]
+        if not len(rows):
+            break
+        d = np.linalg.norm(points[near] - points[rows], axis=1)
+        # per clump, its one shortest link out
+        best = np.lexsort((d, lab[rows]))
+        first = best[np.r_[True, lab[rows][best[1:]] != lab[rows][best[:-1]]]]
+        u, v, w = np.append(u, rows[first]), np.append(v, near[first]), np.append(w, d[first])
+    return np.concatenate([u, v]), np.concatenate([v, u]), np.concatenate([w, w])
+
+
+def uncovered(points: np.ndarray, spacing: float, reached: np.ndarray, nodes: np.ndarray, edges: np.ndarray,
+              radius: np.ndarray) -> np.ndarray:
+    """Points on no slice's ring that also lie farther from the skeleton (its edges,
+    sampled every half spacing) than COVERED local radii plus COVERED_SPACINGS spacings
+    (an end cap, the scatter at a fork: the slice skeleton holds them already)."""
+    if not len(nodes):
+        return np.ones(len(points), bool)
+    samples, rad = [nodes], [radius]
+    if len(edges):
+        a, b = nodes[edges[:, 0]], nodes[edges[:, 1]]
+        steps = np.maximum(np.ceil(np.linalg.norm(b - a, axis=1) / (0.5 * spacing)).astype(np.int64), 1)
+        e = np.repeat(np.arange(len(edges)), steps)
+        t = (np.arange(len(e)) - np.repeat(np.cumsum(steps) - steps, steps)) / np.repeat(steps, steps)
+        samples.append(a[e] + t[:, None] * (b[e] - a[e]))
+        rad.append((1 - t) * radius[edges[e, 0]] + t * radius[edges[e, 1]])
+    samples, rad = np.concatenate(samples), np.concatenate(rad)
+    near, dist = Grid(samples, 2.0 * spacing).knn(points, 1)
+    return ~reached & (dist[:, 0] > COVERED * rad[near[:, 0]] + COVERED_SPACINGS * spacing)
+
+
+def follow_thin(points: np.ndarray, spacing: float, reached: np.ndarray, nodes: np.ndarray, edges: np.ndarray,
+                radius: np.ndarray) -> ThinParts:
+    """The parts of `points` (level-0 points, sampling `spacing`; `reached`: on a slice's
+    ring) that the slice skeleton (nodes, edges, radius) does not hold, followed by
+    geodesic bands."""
+    empty = ThinParts(np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)), np.zeros((0, 2), np.int64),
+                      np.zeros((0, 2), np.int64), np.zeros(1, np.int64), np.zeros(0, np.int64))
+    far = uncovered(points, spacing, reached, nodes, edges, radius)
+    if far.sum() < MIN_POINTS:
+        return empty
+    gu, gv, gw = _graph(points, spacing)
+    # the uncovered points' own graph, and where it touches covered points (the roots)
+    ids = np.flatnonzero(far)
+    local = np.full(len(points), -1)
+    local[ids] = np.arange(len(ids))
+    inner = far[gu] & far[gv]
+    u, v, w = local[gu[inner]], local[gv[inner]], gw[inner]
+    border = np.zeros(len(ids), bool)
+    border[local[gu[far[gu] & ~far[gv]]]] = True
+    part = _labels(len(ids), u, v)
+    # a part that touches no covered point starts at one of its ends: the point farthest
+    # (geodesically) from any of its points
+    roots = border.copy()
+    loose = np.setdiff1d(np.unique(part), np.unique(part[border]))
+    if len(loose):
+        first = np.unique(part, return_index=True)[1]
+        d0 = _geodesic(len(ids), u, v, w, first[np.isin(part[first], loose)])
+        d0[~np.isin(part, loose) | ~np.isfinite(d0)] = -1.0
+        order = np.lexsort((-d0, part))
+        firsts = order[np.r_[True, part[order[1:]] != part[order[:-1]]]]
+        roots[firsts[np.isin(part[firsts], loose)]] = True
+    dist = _geodesic(len(ids), u, v, w, np.flatnonzero(roots))
+    band = np.floor(dist / (BAND * spacing)).astype(np.int64)
+    # pieces: connected within one band
+    same = band[u] == band[v]
+    _, piece = np.unique(_labels(len(ids), u[same], v[same]), return_inverse=True)
+    piece = piece.ravel()
+    n_pieces = int(piece.max()) + 1
+    count = np.bincount(piece, minlength=n_pieces)
+    at = points[ids]
+    centre = np.zeros((n_pieces, 3))
+    np.add.at(centre, piece, at)
+    centre /= count[:, None]
+    rad = np.bincount(piece, weights=np.linalg.norm(at - centre[piece], axis=1), minlength=n_pieces) / count
+    rad = np.maximum(rad, 0.5 * spacing)
+    # a part must be longer than it is wide, and hold MIN_POINTS
+    piece_part = np.zeros(n_pieces, np.int64)
+    piece_part[piece] = part
+    length = np.zeros(len(ids))
+    np.maximum.at(length, part, dist)
+    width = np.zeros(len(ids))
+    np.maximum.at(width, piece_part, rad)
+    size = np.bincount(part, minlength=len(ids))
+    good_part = (size >= MIN_POINTS) & (length >= np.maximum(MIN_BANDS * BAND * spacing, LONG * width))
+    good = good_part[piece_part]
+    # pieces of successive bands that touch are joined; the tree of that graph by length
+    step = (band[v] > band[u]) & good[piece[u]]  # a link across a gap may skip a band
+    pairs = np.unique(np.stack([piece[u[step]], piece[v[step]]], axis=1), axis=0)
+    pairs = _forest(centre, pairs)
+    pairs = _prune(centre, rad + BAND * spacing, pairs)
+    centre = _smooth(centre, pairs)
+    # the first band of a part that grew from the slice skeleton joins its nearest node
+    attach = np.zeros((0, 2), np.int64)
+    root_pieces = np.unique(piece[border & good[piece]])
+    if len(nodes) and len(root_pieces):
+        near = Grid(nodes, max(float(np.median(radius)), spacing)).knn(centre[root_pieces], 1)[0][:, 0]
+        attach = np.stack([root_pieces, near], axis=1).astype(np.int64)
+    used = np.zeros(n_pieces, bool)
+    used[pairs.ravel()] = True  # a piece left with no edge is no part
+    attach = attach[used[attach[:, 0]]]
+    if not used.any():
+        return empty
+    normal = _directions(centre, pairs)
+    new = np.cumsum(used) - 1
+    members = ids[np.argsort(piece, kind="stable")]
+    keep_p = np.flatnonzero(used)
+    m_counts = count[keep_p]
+    m_idx = members[run_positions(np.cumsum(count)[keep_p] - m_counts, m_counts)]
+    return ThinParts(centre[keep_p], rad[keep_p], normal[keep_p], new[pairs].reshape(-1, 2),
+                     np.stack([new[attach[:, 0]], attach[:, 1]], axis=1).reshape(-1, 2),
+                     np.concatenate([[0], np.cumsum(m_counts)]), m_idx.astype(np.int64))
+
+
+def _forest(pos: np.ndarray, pairs: np.ndarray) -> np.ndarray:
+    """Kruskal by Euclidean length: the band graph without its loops."""
+    if not len(pairs):
+        return pairs.reshape(-1, 2)
+    from .graph import minimum_spanning_forest
+
+    return minimum_spanning_forest(pos, pairs)
+
+
+def _prune(centre: np.ndarray, reach: np.ndarray, pairs: np.ndarray) -> np.ndarray:
+    """Twigs shorter than TWIG times (their fork piece's radius plus a band) are band
+    scatter (a bump, a leaf, a noise speck): removed, the shortest first, as the slice
+    skeleton's twigs are."""
+    if not len(pairs):
+        return pairs
+    from .graph import _adjacency, prune_twigs
+
+    adj = _adjacency(len(centre), pairs)
+    prune_twigs(centre, reach, adj, TWIG)
+    out = np.array([(a, b) for a in range(len(adj)) for b in adj[a] if a < b], np.int64)
+    return out.reshape(-1, 2)
+
+
+def _smooth(centre: np.ndarray, pairs: np.ndarray, passes: int = 3) -> np.ndarray:
+    """Pieces along a run (two neighbours) moved halfway to their neighbours' mean, a few
+    times: the band centroids zig-zag by a fraction of a spacing."""
+    deg = np.bincount(pairs.ravel(), minlength=len(centre))
+    inner = deg == 2
+    p = centre.copy()
+    for _ in range(passes):
+        total = np.zeros_like(p)
+        np.add.at(total, pairs[:, 0], p[pairs[:, 1]])
+        np.add.at(total, pairs[:, 1], p[pairs[:, 0]])
+        p[inner] = 0.5 * p[inner] + 0.25 * total[inner]
+    return p
+
+
+def _directions(centre: np.ndarray, pairs: np.ndarray) -> np.ndarray:
+    """Each piece's direction along its part: the mean of its edges' (signs aligned)."""
+    d = np.zeros_like(centre)
+    if len(pairs):
+        e = centre[pairs[:, 1]] - centre[pairs[:, 0]]
+        e /= np.maximum(np.linalg.norm(e, axis=1, keepdims=True), 1e-12)
+        np.add.at(d, pairs[:, 0], e)
+        np.add.at(d, pairs[:, 1], e)
+    bad = np.linalg.norm(d, axis=1) < 1e-9
+    d[bad] = (0.0, 0.0, 1.0)
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
