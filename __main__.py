@@ -1,7 +1,7 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Command line: `python -m slice_rig COMMAND ...`.
 
-    skeleton IN OUT.json [--thickness L] [--angle-step DEG]
+    skeleton IN OUT.json [--thickness K] [--angle-step DEG]
         Curve-skeleton of a scan file (PLY, OFF, OBJ, glTF, XYZ; faces are used) as JSON
         {"nodes": [[x,y,z],...], "edges": [[i,j],...], "radius": [...]}.
     rig INPUT... --out DIR [--jobs N] [--animate]
@@ -66,8 +66,8 @@ def _parser() -> argparse.ArgumentParser:
                                          "and write it as JSON (nodes, edges, radius).")
     sk.add_argument("input", metavar="IN", help="scan file: .ply, .off, .obj, .glb, .gltf or .xyz")
     sk.add_argument("output", metavar="OUT.json", help="where to write the skeleton")
-    sk.add_argument("--thickness", type=float, metavar="L",
-                    help="slab thickness in scene units (default: automatic, from the point spacing)")
+    sk.add_argument("--thickness", type=float, metavar="K",
+                    help="slab thickness in point spacings of the level a slice is cut on (default 1.5)")
     sk.add_argument("--angle-step", type=float, metavar="DEG",
                     help="angle step of the plane sweeps in degrees (default: 5)")
     sk.set_defaults(handler=_cmd_skeleton)

@@ -224,7 +224,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="point counts for --speed (default 100000 1000000)")
     p.add_argument("--repeats", type=int, default=3, help="runs per size for --speed (default 3)")
     p.add_argument("--timeout", type=float, default=3600, help="seconds per --speed size (default 3600)")
-    p.add_argument("--thickness", type=float, help="slab thickness (default automatic)")
+    p.add_argument("--thickness", type=float, help="slab thickness in point spacings (default 1.5)")
     p.add_argument("--angle-step", type=float, help="sweep angle step in degrees (default 5)")
     p.add_argument("--speed-child", type=Path, help=argparse.SUPPRESS)
     return p

@@ -62,12 +62,11 @@ def condition(points: np.ndarray, faces: np.ndarray | None, rng: np.random.Gener
     if not np.all(np.isfinite(rel)):
         raise SliceRigError("The coordinates are too large to compute with (beyond 1e300); "
                             "scale the scan down and try again.")
-    # duplicates: one point per cell of MERGE (sorted keys, no per-point loop); rel + 1
-    # lies in [0.5, 1.5], so each cell index fits 21 bits and the key 63
-    ijk = np.floor((rel + 1.0) / MERGE).astype(np.int64)
-    key = (ijk[:, 0] * (2**21) + ijk[:, 1]) * (2**21) + ijk[:, 2]
-    _, first, of_input = np.unique(key, return_index=True, return_inverse=True)
-    of_input = of_input.ravel()
+    # duplicates: one point per cell of MERGE, then again on a grid shifted by half a cell
+    # (two copies either side of a cell wall share the shifted cell)
+    first, of_input = _merge(rel, 0.0)
+    again, of_first = _merge(rel[first], 0.5)
+    first, of_input = first[again], of_first[of_input]
     unique = rel[first]
     kept, outliers = _isolated(unique)
     if outliers:
@@ -82,6 +81,16 @@ def condition(points: np.ndarray, faces: np.ndarray | None, rng: np.random.Gener
         samples = _surface_samples(rel, np.asarray(faces, np.int64), rng)
     cloud = np.vstack([unique, samples]) if len(samples) else unique
     return Conditioned(cloud, of_input, len(unique), offset, scale, len(points) - len(first), outliers, len(samples))
+
+
+def _merge(rel: np.ndarray, shift: float) -> tuple[np.ndarray, np.ndarray]:
+    """One point per cell of MERGE (grid shifted by `shift` cells): the index of each
+    cell's first point and the cell of every point. rel + 1 lies in [0.5, 1.5], so each
+    cell index fits 21 bits and the key 63 (sorted keys, no per-point loop)."""
+    ijk = np.floor((rel + 1.0) / MERGE + shift).astype(np.int64)
+    key = (ijk[:, 0] * (2**21) + ijk[:, 1]) * (2**21) + ijk[:, 2]
+    _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+    return first, inverse.ravel()
 
 
 def _typical_gap(points: np.ndarray) -> float:

@@ -18,6 +18,10 @@ import numpy as np
 from .neighbours import Grid
 
 NOISY = 0.4  # median thickness of 8 nearest points, in spacings, above which a cloud is noisy
+# An averaging pass leaves a fifth of the noise: the benchmark's 1% noise then measures
+# 0.15-0.26, heavy noise (3-4% of the diagonal) 0.33-0.40; over CLEAN another pass follows
+CLEAN = 0.3
+PASSES = 3
 _AVERAGED = 24  # a noisy position becomes the mean of this many nearest (noise / 5)
 _PROBES = 2000  # points the thickness is measured on
 _SCALE_POINTS = 20_000  # both are judged on a random subset this large: the same patch at any size

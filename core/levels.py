@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .denoise import NOISY, averaged, subset, thickness
+from .denoise import CLEAN, NOISY, PASSES, averaged, subset, thickness
 from .neighbours import Grid
 from .normals import local_frames
 from .sampling import voxel_count, voxel_reps
@@ -53,7 +53,7 @@ def build_levels(points: np.ndarray, max_points: int, neighbours: int,
     base_pts = points[reps]
     noisy = thickness(sub, sub_spacing, rng) > NOISY
     if noisy:
-        base_pts, spacing, voxel = _denoised_base(points, reps, voxel, sub, sub_spacing, max_points)
+        base_pts, spacing, voxel = _denoised_base(points, reps, voxel, sub, sub_spacing, max_points, rng)
     levels: list[Level] = []
     current = np.arange(len(base_pts))
     owner = np.arange(len(base_pts))
@@ -73,16 +73,22 @@ def build_levels(points: np.ndarray, max_points: int, neighbours: int,
 
 
 def _denoised_base(points: np.ndarray, reps: np.ndarray, voxel: np.ndarray, sub: np.ndarray, sub_spacing: float,
-                   max_points: int) -> tuple[np.ndarray, float, np.ndarray]:
+                   max_points: int, rng: np.random.Generator) -> tuple[np.ndarray, float, np.ndarray]:
     """Level 0 of a noisy cloud: the averaged subset, voxelised at the subset's sampling,
     and the level-0 point of every input point: the one nearest its voxel's averaged
     representative. A noisy shell fills more voxels than its surface, so voxelising the
     raw cloud and averaging afterwards would stack several representatives over one spot
     of the surface (at a million points) and leave gaps beside them. The spacing stays the
     raw subset's: on the averaged surface the points lie closer, but at their own finer
-    spacing the fifth of the noise that is left would be a spacing wide."""
-    both = averaged(sub, sub_spacing, np.vstack([sub, points[reps]]))  # one search for both
-    smooth, rep_smooth = both[: len(sub)], both[len(sub) :]
+    spacing the fifth of the noise that is left would be a spacing wide. Noise heavier than
+    one pass removes (what is left still measures over CLEAN) gets another pass over the
+    averaged points, up to PASSES."""
+    smooth, rep_smooth = sub, points[reps]
+    for _ in range(PASSES):
+        both = averaged(smooth, sub_spacing, np.vstack([smooth, rep_smooth]))  # one search for both
+        smooth, rep_smooth = both[: len(sub)], both[len(sub) :]
+        if thickness(smooth, sub_spacing, rng) <= CLEAN:
+            break
     spacing = sub_spacing * 0.9
     while voxel_count(smooth, spacing) > max_points:
         spacing *= 1.25

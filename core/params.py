@@ -10,8 +10,9 @@ from .errors import SliceRigError
 
 @dataclass(frozen=True)
 class SkeletonParams:
-    # thickness λ of a cutting slab, in scene units; None: 1.5 x the local sample spacing
-    thickness: float | None = None
+    # thickness λ of a cutting slab, in point spacings of the level it is cut on (the level
+    # that fits the local radius), so it means the same on every scan and every part
+    thickness: float = 1.5
     # angle step θ of both sweeps, in degrees (the paper uses 5-10)
     angle_step: float = 5.0
     # neighbours for normals and border detection
@@ -32,8 +33,9 @@ class SkeletonParams:
     max_points: int = 40_000
 
     def check(self) -> None:
-        if self.thickness is not None and not self.thickness > 0:
-            raise SliceRigError(f"Slab thickness must be positive (got {self.thickness}); leave it unset for automatic.")
+        if not 0.5 <= self.thickness <= 6:
+            raise SliceRigError(f"Slab thickness must be 0.5 to 6 point spacings (got {self.thickness}): "
+                                "thinner holds no ring, thicker blurs the cross-section.")
         if not 0.5 <= self.angle_step <= 30:
             raise SliceRigError(f"Angle step must be between 0.5 and 30 degrees (got {self.angle_step}).")
         if self.neighbours < 6:

@@ -461,6 +461,8 @@ def _read_gltf(path, data: bytes) -> Scan:
                        else np.arange(len(pos) - len(pos) % 3).reshape(-1, 3))
                 faces.append(tri + sum(len(p) for p in points))
                 points.append(at)
+    except SliceRigError:
+        raise
     except (KeyError, IndexError, TypeError, ValueError) as ex:
         raise _error(path, f"malformed glTF ({type(ex).__name__}: {str(ex)[:100]}).") from None
     if not points:
@@ -625,7 +627,8 @@ def write_ply(path, points, normals=None, binary: bool = True, big_endian: bool 
 
 
 def write_skeleton_json(path, skeleton) -> None:
-    """Write {"nodes": [[x,y,z],...], "edges": [[i,j],...], "radius": [...]} (one row a line)."""
+    """Write {"nodes": [[x,y,z],...], "edges": [[i,j],...], "radius": [...], "meta": {...}}
+    (one row a line; `meta`: what the extractor used and found, when the skeleton has it)."""
     nodes = np.asarray(skeleton.nodes, np.float64).reshape(-1, 3)
     edges = np.asarray(skeleton.edges, np.int64).reshape(-1, 2)
     radius = np.asarray(skeleton.radius, np.float64).reshape(-1)
@@ -633,8 +636,10 @@ def write_skeleton_json(path, skeleton) -> None:
     def rows(a) -> str:
         return ",\n    ".join(json.dumps(r) for r in a.tolist())
 
+    meta = getattr(skeleton, "meta", None)
+    tail = f',\n  "meta": {json.dumps(meta)}' if meta else ""
     text = (f'{{\n  "nodes": [\n    {rows(nodes)}\n  ],\n  "edges": [\n    {rows(edges)}\n  ],\n'
-            f'  "radius": {json.dumps(radius.tolist())}\n}}\n')
+            f'  "radius": {json.dumps(radius.tolist())}{tail}\n}}\n')
     try:
         Path(path).write_text(text, encoding="utf-8")
     except OSError as ex:

@@ -99,7 +99,7 @@ def _cut_with_retries(levels: list[Level], params: SkeletonParams, seeds: np.nda
                 ids, at = ids[~thin], at[~thin]
                 if not len(ids):
                     continue
-            lam = params.thickness if params.thickness is not None else 1.5 * lvl.spacing
+            lam = params.thickness * lvl.spacing
             rho = float(np.median(np.maximum(params.ball * radius[ids], 6.0 * lvl.spacing)))
             cuts = optimal_cuts(lvl.grid, lvl.normals, lvl.border, seeds[ids], lvl.normals[at], rho, lam,
                                 params.angle_step, LINK * lvl.spacing, check)
@@ -199,9 +199,9 @@ def find_slices(levels: list[Level], params: SkeletonParams,
     # more means the slice ran along the surface instead of across it
     spacing_of = np.array([lv.spacing for lv in levels])[level_of]
     keep = _consensus(cuts.centre, cuts.radius, spacing_of) & (cuts.extent < 2.0 * cuts.radius)
-    cuts, level_of, half = cuts.take(keep), level_of[keep], spacing_of[keep]
-    if params.thickness is not None:
-        half = np.maximum(half, params.thickness / 2.0)
+    cuts, level_of, spacing_of = cuts.take(keep), level_of[keep], spacing_of[keep]
+    # members: within a spacing of the plane, or half the slab where it is thicker
+    half = np.maximum(1.0, params.thickness / 2.0) * spacing_of
     progress(0.72, "collecting slice members")
     ptr, idx, reached = _members(levels, cuts, level_of, half, sparse_of, check)
     return Slices(cuts.centre, cuts.normal, cuts.radius, level_of, ptr, idx, reached)

@@ -86,37 +86,28 @@ def point_count(obj) -> int:
     return len(data.vertices) if obj.type == "MESH" else len(data.points)
 
 
-def read_points(obj) -> tuple[np.ndarray, np.ndarray | None]:
-    """World-space points (N,3) float64 and normals (N,3) or None of a mesh / point cloud.
-
-    Mesh normals are used only when every vertex belongs to a face: a loose vertex has no
-    meaningful normal, and the extractor estimates missing normals itself."""
+def read_points(obj) -> np.ndarray:
+    """World-space points (N,3) float64 of a mesh / point cloud."""
     data = obj.data
     n = point_count(obj)
     co = np.empty(n * 3, dtype=np.float32)
-    normals = None
     if obj.type == "MESH":
         data.vertices.foreach_get("co", co)
-        if n and len(data.polygons):
-            used = np.zeros(n, dtype=bool)
-            corner_verts = np.empty(len(data.loops), dtype=np.int32)
-            data.loops.foreach_get("vertex_index", corner_verts)
-            used[corner_verts] = True
-            if used.all():
-                nrm = np.empty(n * 3, dtype=np.float32)
-                data.vertex_normals.foreach_get("vector", nrm)
-                normals = nrm.reshape(n, 3).astype(np.float64)
     else:
         data.attributes["position"].data.foreach_get("vector", co)
-    m = world_matrix(obj)
-    points = _apply(m, co.reshape(n, 3).astype(np.float64))
-    if normals is not None:
-        # normals transform by the inverse transpose; the extractor re-normalises
-        try:
-            normals = normals @ np.linalg.inv(m[:3, :3])
-        except np.linalg.LinAlgError:
-            normals = None
-    return points, normals
+    return _apply(world_matrix(obj), co.reshape(n, 3).astype(np.float64))
+
+
+def read_faces(obj) -> np.ndarray | None:
+    """A mesh's faces as triangles (F,3) of vertex indices, or None (no faces, a point
+    cloud): the extractor samples them, so a coarse mesh still has rings to cut."""
+    if obj.type != "MESH" or not len(obj.data.polygons):
+        return None
+    data = obj.data
+    data.calc_loop_triangles()
+    tris = np.empty(len(data.loop_triangles) * 3, dtype=np.int32)
+    data.loop_triangles.foreach_get("vertices", tris)
+    return tris.reshape(-1, 3).astype(np.int64)
 
 
 # ------------------------------------------------------------- stored skeleton and slices

@@ -122,6 +122,9 @@ class Outcome:
     bones: int | None = None
     unweighted: int | None = None
     noisy: bool = False
+    coverage: float | None = None  # share of the points within reach of the skeleton
+    spacing: float | None = None  # the point spacing the slabs were sized from, scene units
+    thickness: float | None = None  # slab thickness used, in spacings
     seconds: float = 0.0
     note: str = ""
     started: float = field(default_factory=time.perf_counter, repr=False)
@@ -132,6 +135,8 @@ class Outcome:
         parts = [f"{self.points} points" + (" (noisy: positions averaged before cutting)" if self.noisy else "")]
         if self.nodes is not None:
             parts.append(f"{self.nodes} skeleton nodes, {self.junctions} junctions")
+        if self.coverage is not None:
+            parts.append(f"{self.coverage:.0%} of the points reached, slabs {self.thickness:g} x {self.spacing:.3g} spacing")
         if self.bones is not None:
             parts.append(f"{self.bones} bones")
         if self.unweighted is not None:
@@ -177,7 +182,7 @@ class _Scan:
     obj: object
     name: str
     points: np.ndarray
-    normals: np.ndarray | None
+    faces: np.ndarray | None
     matrix: np.ndarray
     out: Outcome
     skeleton: object = None
@@ -204,8 +209,8 @@ class Job:
         self.rig = rig
         self.scans = []
         for obj in objs:
-            points, normals = io.read_points(obj)
-            self.scans.append(_Scan(obj, obj.name, points, normals, io.world_matrix(obj), Outcome(obj.name)))
+            self.scans.append(_Scan(obj, obj.name, io.read_points(obj), io.read_faces(obj), io.world_matrix(obj),
+                                    Outcome(obj.name)))
         self.fraction = 0.0
 
     @property
@@ -226,12 +231,15 @@ class Job:
                 report((i + share * min(max(float(fraction), 0.0), 1.0)) / count)
 
             try:
-                scan.skeleton = extract_skeleton(scan.points, scan.normals, self.params, progress=part, cancel=cancel)
+                scan.skeleton = extract_skeleton(scan.points, None, self.params, progress=part, cancel=cancel,
+                                                 faces=scan.faces)
             except SliceRigError as ex:
                 raise _named(scan.name, ex) from None
             sk = scan.skeleton
             scan.out.points, scan.out.nodes, scan.out.junctions = len(scan.points), len(sk.nodes), sk.junctions
             scan.out.noisy = sk.noisy
+            scan.out.coverage, scan.out.spacing = sk.meta["coverage"], sk.meta["spacing"]
+            scan.out.thickness = sk.meta["thickness"]
             if self.rig:
                 scan.bones = _bones(scan.name, sk.nodes, sk.edges, sk.radius, self.bone_length)
                 scan.weights = _weights(scan.name, scan.points, sk, scan.bones)
@@ -328,7 +336,7 @@ def bind(context, objs, progress: Progress, rebind: bool = False):
             raise SliceRigError(f"'{arm.name}' has no deforming bones left to bind to: "
                                 "add a bone or enable Deform on one, then bind again")
         io.check_groups(obj, io.deforming(bones))
-        points, _ = io.read_points(obj)
+        points = io.read_points(obj)
         weights = _weights(obj.name, points, stored, bones)
         out.points, out.bones, out.unweighted = len(points), len(bones.names), int(weights.fallback)
         computed.append((obj, arm, bones, weights, out))

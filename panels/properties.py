@@ -61,8 +61,9 @@ class SLICE_RIG_PG_settings(bpy.types.PropertyGroup):
     __annotations__ = {
         "thickness": FloatProperty(
             name="Slice Thickness",
-            description="Thickness of each cutting slab; 0 picks it from the point spacing",
-            default=0.0, min=0.0, soft_max=1.0, subtype="DISTANCE", unit="LENGTH", precision=4),
+            description="Thickness of each cutting slab, in point spacings (of the resolution each part is cut at, "
+                        "so one value suits every scan and every part of it)",
+            default=_DEFAULTS.thickness, min=0.5, max=6.0, precision=2),
         "angle_step": FloatProperty(
             name="Angle Step",
             description="Angle between candidate cutting planes in both sweeps; smaller is slower and finer",
@@ -79,7 +80,7 @@ class SLICE_RIG_PG_settings(bpy.types.PropertyGroup):
         """The extractor's parameters from these settings (SkeletonParams.check() judges them)."""
         values = {name: getattr(self, name) for name in ADVANCED}
         return SkeletonParams(
-            thickness=self.thickness if self.thickness > 0 else None,
+            thickness=self.thickness,
             angle_step=math.degrees(self.angle_step),
             **values,
         )

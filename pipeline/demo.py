@@ -5,7 +5,7 @@
 
 Without SCAN the built-in quadruped sample (20 000 points) is used. SCAN may be .ply,
 .obj, .stl, .glb/.gltf (Blender's importers) or .off, .xyz, .pts, .txt, .asc (Slice Rig's
-reader, as a vertex-only mesh). The add-on is registered in this process, Rig Selected runs
+reader: a mesh with the file's faces, or vertex-only). The add-on is registered in this process, Rig Selected runs
 through bpy.ops like a click in the sidebar, then legs swing and the tail wags over a
 24-frame cycle. Written to DIR (default ./out):
 
@@ -62,12 +62,20 @@ def parse(argv) -> argparse.Namespace:
 # --------------------------------------------------------------------------------- input
 
 
-def link_cloud(bpy, name: str, points: np.ndarray):
-    """`points` as a vertex-only mesh object linked to the scene (how a point scan arrives)."""
+def link_cloud(bpy, name: str, points: np.ndarray, faces: np.ndarray | None = None):
+    """`points` as a mesh object linked to the scene: vertex-only (how a point scan
+    arrives), or with `faces` (triangles) when the file has them."""
     mesh = bpy.data.meshes.new(name)
     mesh.vertices.add(len(points))
     mesh.vertices.foreach_set("co", np.asarray(points, dtype=np.float32).ravel())
+    if faces is not None and len(faces):
+        mesh.loops.add(3 * len(faces))
+        mesh.loops.foreach_set("vertex_index", np.asarray(faces, np.int32).ravel())
+        mesh.polygons.add(len(faces))
+        mesh.polygons.foreach_set("loop_start", np.arange(0, 3 * len(faces), 3, dtype=np.int32))
+        mesh.polygons.foreach_set("loop_total", np.full(len(faces), 3, np.int32))
     mesh.update()
+    mesh.validate()
     obj = bpy.data.objects.new(name, mesh)
     bpy.context.scene.collection.objects.link(obj)
     return obj
@@ -84,10 +92,10 @@ def load_scan(bpy, path: str | None, n_points: int):
         raise SliceRigError(f"No such scan file: {p}")
     ext = p.suffix.lower()
     if ext in POINT_FILES:
-        from ..core.pointio import read_points
+        from ..core.pointio import read_scan
 
-        points, _ = read_points(p)
-        return link_cloud(bpy, p.stem, points)
+        scan = read_scan(p)
+        return link_cloud(bpy, p.stem, scan.points, scan.faces)
     kind = IMPORTERS.get(ext)
     if kind is None:
         known = ", ".join(sorted(set(IMPORTERS) | POINT_FILES))

@@ -137,6 +137,24 @@ def test_extract_says_when_it_averaged_a_noisy_scan(addon, capfd):
         assert ("noisy: positions averaged before cutting" in out) == (obj is noisy), out
 
 
+def test_a_coarse_mesh_rigs_through_its_faces(addon, capfd):
+    """Eight vertices round a tube, rings 1.5 radii apart (as neuron meshes come): the
+    vertices alone are too few to cut; the faces are sampled, every vertex is weighted,
+    and the report says how much of the scan the skeleton reaches with which slabs."""
+    obj = tube_mesh("coarse", radius=0.08, length=1.0, rings=9, segments=8)
+    assert len(obj.data.vertices) == 72
+    select_only(obj)
+    assert bpy.ops.object.slice_rig_auto() == {"FINISHED"}
+    out = capfd.readouterr().out
+    assert "% of the points reached, slabs 1.5 x" in out, out
+    arm = obj.slice_rig.armature
+    assert arm is not None and len(arm.data.bones) >= 2
+    np.testing.assert_allclose(vertex_weights(obj), 1.0, atol=1e-4)
+    # the bones run along the tube's axis (z), not across it
+    heads = np.array([b.head_local for b in arm.data.bones]) @ np.array(arm.matrix_world)[:3, :3].T
+    assert np.max(np.hypot(heads[:, 0], heads[:, 1])) < 0.03
+
+
 def test_step_by_step_on_a_vertex_only_cloud(addon, capfd):
     obj = sample_object("y_branch", 3000)
     select_only(obj)

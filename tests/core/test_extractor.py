@@ -286,7 +286,10 @@ def test_cli_skeleton_end_to_end(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert "8000 points" in proc.stderr and "nodes" in proc.stderr and "junctions" in proc.stderr, proc.stderr
     data = json.loads(out.read_text())
-    assert set(data) == {"nodes", "edges", "radius"}
+    assert set(data) == {"nodes", "edges", "radius", "meta"}
+    # the values the extractor used are in the file, lengths in the scan's units
+    assert data["meta"]["thickness"] == 1.5 and data["meta"]["angle_step"] == 6.0
+    assert 0.0 < data["meta"]["spacing"] < 0.1 and data["meta"]["coverage"] > 0.95
     nodes, edges = np.array(data["nodes"]), np.array(data["edges"], dtype=np.int64).reshape(-1, 2)
     assert nodes.ndim == 2 and nodes.shape[1] == 3 and len(nodes) >= 2
     assert len(data["radius"]) == len(nodes)

@@ -312,3 +312,79 @@ def test_camel_first_point(shared_data):
     points, normals = read_points(path)
     np.testing.assert_array_equal(points[0], [-0.224943, 0.769810, 0.858775])
     np.testing.assert_array_equal(normals[-1], [0.000591, 0.526624, 0.850098])
+
+
+# ---------------------------------------------------------------------------- faces
+
+
+def test_off_faces_become_triangles_and_noff_may_hold_plain_points(tmp_path):
+    path = tmp_path / "quad.off"
+    path.write_text("OFF\n5 2 0\n0 0 0\n1 0 0\n1 1 0\n0 1 0\n0 0 1\n4 0 1 2 3\n3 0 1 4 255 0 0\n")
+    scan = read_scan(path)
+    np.testing.assert_array_equal(scan.faces, [[0, 1, 2], [0, 2, 3], [0, 1, 4]])
+    plain = tmp_path / "plain.off"
+    plain.write_text("NOFF\n3 0\n0 0 0\n1 0 0\n0 1 0\n")  # says NOFF, holds x y z only
+    scan = read_scan(plain)
+    assert scan.points.shape == (3, 3) and scan.normals is None and scan.faces is None
+
+
+def test_obj_faces_with_texture_and_normal_indices_and_negative_ones(tmp_path):
+    path = tmp_path / "m.obj"
+    path.write_text("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nvt 0 0\nvn 0 0 1\n"
+                    "f 1/1/1 2/1/1 3/1/1 4/1/1\nf -4 -3 -1\n")
+    np.testing.assert_array_equal(read_scan(path).faces, [[0, 1, 2], [0, 2, 3], [0, 1, 3]])
+    bad = tmp_path / "bad.obj"
+    bad.write_text("v 0 0 0\nv 1 0 0\nv 1 1 0\nf 1 2 9\n")
+    with pytest.raises(SliceRigError, match="names vertex 8"):
+        read_scan(bad)
+
+
+@pytest.mark.parametrize("fmt", ["ascii", "binary_little_endian", "binary_big_endian"])
+def test_ply_faces_are_read(tmp_path, fmt):
+    path = tmp_path / f"f_{fmt}.ply"
+    pts = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], np.float32)
+    header = ["ply", f"format {fmt} 1.0", "element vertex 4", "property float x", "property float y",
+              "property float z", "element face 2", "property list uchar int vertex_indices", "end_header"]
+    if fmt == "ascii":
+        body = "\n".join(" ".join(map(str, p)) for p in pts) + "\n3 0 1 2\n3 0 2 3\n"
+        path.write_bytes(("\n".join(header) + "\n" + body).encode())
+    else:
+        e = "<" if fmt.endswith("little_endian") else ">"
+        face = np.zeros(2, [("k", "u1"), ("i", e + "i4", (3,))])
+        face["k"], face["i"] = 3, [[0, 1, 2], [0, 2, 3]]
+        path.write_bytes(("\n".join(header) + "\n").encode() + pts.astype(e + "f4").tobytes() + face.tobytes())
+    np.testing.assert_array_equal(read_scan(path).faces, [[0, 1, 2], [0, 2, 3]])
+
+
+def _glb(doc: dict, blob: bytes) -> bytes:
+    text = json.dumps(doc).encode()
+    text += b" " * (-len(text) % 4)
+    blob += b"\0" * (-len(blob) % 4)
+    body = (np.array([len(text), 0x4E4F534A], "<u4").tobytes() + text
+            + np.array([len(blob), 0x004E4942], "<u4").tobytes() + blob)
+    return b"glTF" + np.array([2, 12 + len(body)], "<u4").tobytes() + body
+
+
+def test_glb_triangles_in_world_space(tmp_path):
+    pts = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], "<f4")
+    idx = np.array([0, 1, 2], "<u2")
+    blob = pts.tobytes() + idx.tobytes()
+    doc = {"asset": {"version": "2.0"}, "buffers": [{"byteLength": len(blob)}],
+           "bufferViews": [{"buffer": 0, "byteLength": 36}, {"buffer": 0, "byteOffset": 36, "byteLength": 6}],
+           "accessors": [{"bufferView": 0, "componentType": 5126, "count": 3, "type": "VEC3"},
+                         {"bufferView": 1, "componentType": 5123, "count": 3, "type": "SCALAR"}],
+           "meshes": [{"primitives": [{"attributes": {"POSITION": 0}, "indices": 1}]}],
+           "nodes": [{"children": [1], "translation": [0, 0, 5]}, {"mesh": 0, "scale": [2, 2, 2]}]}
+    path = tmp_path / "tri.glb"
+    path.write_bytes(_glb(doc, blob))
+    scan = read_scan(path)
+    np.testing.assert_allclose(scan.points, [[0, 0, 5], [2, 0, 5], [0, 2, 5]])
+    np.testing.assert_array_equal(scan.faces, [[0, 1, 2]])
+    # a .gltf whose buffer points outside its folder is not read
+    outside = tmp_path / "sub"
+    outside.mkdir()
+    (tmp_path / "data.bin").write_bytes(blob)
+    doc["buffers"] = [{"byteLength": len(blob), "uri": "../data.bin"}]
+    (outside / "tri.gltf").write_text(json.dumps(doc))
+    with pytest.raises(SliceRigError, match="outside the file's folder"):
+        read_scan(outside / "tri.gltf")

@@ -1,0 +1,182 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""What real scans bring and synthetic clouds do not: repeated points, coarse meshes,
+stray points, any unit and any distance from the origin, parts too thin for a ring, and
+(when ../shared/data is there) the real models themselves."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from slice_rig.core.errors import SliceRigError
+from slice_rig.core.params import SkeletonParams
+from slice_rig.core.pointio import read_scan
+from slice_rig.core.samples import make_sample
+from slice_rig.core.skeleton import extract_skeleton
+from slice_rig.core.thin import _geodesic, _labels
+
+DATA = Path(__file__).resolve().parents[3] / "shared" / "data"
+needs_data = pytest.mark.skipif(not DATA.is_dir(), reason=f"{DATA} not found (third-party shapes, never in the repo)")
+
+
+def _parts(n: int, edges: np.ndarray) -> int:
+    lab = _labels(n, edges[:, 0], edges[:, 1])
+    return len(np.unique(lab[np.bincount(edges.ravel(), minlength=n) > 0]))
+
+
+def _axis_error(nodes: np.ndarray, length: float, radius: float) -> np.ndarray:
+    """Distance of each node from the x axis, in tube radii, for nodes within the tube's length."""
+    inside = (nodes[:, 0] > 0.05 * length) & (nodes[:, 0] < 0.95 * length)
+    return np.hypot(nodes[inside, 1], nodes[inside, 2]) / radius
+
+
+def tube_mesh(length: float = 1.0, radius: float = 0.08, around: int = 8, rings: int | None = None):
+    """A closed, coarsely tessellated tube along x: `around` vertices per ring, rings about
+    1.5 radii apart (as the neuron meshes are), end caps fanned from a centre vertex."""
+    rings = rings or int(length / (1.5 * radius)) + 1
+    x = np.linspace(0.0, length, rings)
+    a = 2 * np.pi * np.arange(around) / around
+    ring = np.stack([np.repeat(x, around), radius * np.tile(np.cos(a), rings), radius * np.tile(np.sin(a), rings)], 1)
+    verts = np.vstack([ring, [[0.0, 0, 0], [length, 0, 0]]])
+    faces = []
+    for r in range(rings - 1):
+        for k in range(around):
+            i, j = r * around + k, r * around + (k + 1) % around
+            faces += [(i, j, j + around), (i, j + around, i + around)]
+    c0, c1 = len(verts) - 2, len(verts) - 1
+    for k in range(around):
+        faces += [(c0, (k + 1) % around, k), (c1, (rings - 1) * around + k, (rings - 1) * around + (k + 1) % around)]
+    return verts, np.array(faces)
+
+
+# --------------------------------------------------------------------------- conditioning
+
+
+def test_repeated_points_are_merged_and_every_copy_is_bound():
+    """A triangle soup repeats every vertex; the extractor used to divide by a zero spacing."""
+    sample = make_sample("tube", "clean", 6000, seed=2)
+    soup = np.vstack([sample.points, sample.points, sample.points + 1e-9])
+    sk = extract_skeleton(soup)
+    assert (sk.junctions, sk.ends, _parts(len(sk.nodes), sk.edges)) == (0, 2, 1)
+    assert sk.meta["merged"] == 2 * 6000 and sk.meta["distinct"] == 6000
+    counts = np.diff(sk.point_ptr)
+    assert len(counts) == len(soup) and counts.min() > 0
+    # each copy of a point has exactly its original's slices
+    first, copy = sk.point_idx[sk.point_ptr[0]:sk.point_ptr[1]], sk.point_idx[sk.point_ptr[6000]:sk.point_ptr[6001]]
+    np.testing.assert_array_equal(first, copy)
+
+
+@pytest.mark.parametrize("scale,offset", [(1e-5, 0.0), (1e6, 0.0), (1.0, 1e9), (1e-3, -3e7)])
+def test_units_and_distance_from_the_origin_do_not_matter(scale, offset):
+    sample = make_sample("y_branch", "clean", 8000, seed=1)
+    base = extract_skeleton(sample.points)
+    moved = extract_skeleton(sample.points * scale + offset)
+    assert (moved.junctions, moved.ends) == (base.junctions, base.ends) == (1, 3)
+    # the same skeleton up to rounding: every node near one of the other's (they lie half
+    # a radius apart along a chain), radii alike
+    back = (moved.nodes - offset) / scale
+    r = float(np.median(base.radius))
+    gap = np.linalg.norm(back[:, None] - base.nodes[None], axis=2)
+    assert gap.min(axis=1).max() < 0.3 * r and gap.min(axis=0).max() < 0.3 * r
+    assert abs(np.median(moved.radius) / scale - r) < 0.02 * r
+
+
+def test_isolated_points_are_dropped_but_still_weighted():
+    sample = make_sample("tube", "clean", 6000, seed=4)
+    rng = np.random.default_rng(0)
+    strays = rng.uniform(-1.5, 2.5, size=(12, 3))
+    strays[:, 1:] += 1.0  # well off the tube
+    sk = extract_skeleton(np.vstack([sample.points, strays]))
+    assert sk.meta["outliers"] >= 10
+    assert (sk.junctions, sk.ends, _parts(len(sk.nodes), sk.edges)) == (0, 2, 1)
+    assert np.diff(sk.point_ptr)[-12:].min() > 0  # the strays join their nearest kept point's slices
+
+
+def test_a_coarse_mesh_is_sampled_by_its_faces():
+    """Eight vertices round the tube, rings 1.5 radii apart: the vertices alone hold no
+    ring of points; the faces, sampled by area, do."""
+    verts, faces = tube_mesh()
+    sk = extract_skeleton(verts, faces=faces)
+    assert (sk.junctions, sk.ends, _parts(len(sk.nodes), sk.edges)) == (0, 2, 1)
+    assert sk.meta["surface_samples"] >= 20_000
+    assert np.median(_axis_error(sk.nodes, 1.0, 0.08)) < 0.1
+    assert len(sk.point_ptr) == len(verts) + 1 and np.diff(sk.point_ptr).min() > 0  # every vertex bound
+    with pytest.raises(SliceRigError, match="at least 200"):
+        extract_skeleton(verts)  # without its faces, 114 vertices are too few
+
+
+def test_slab_thickness_is_in_point_spacings():
+    """The same value means the same on every scan: 3 spacings is a thick slab, still one chain."""
+    sample = make_sample("tube", "clean", 8000, seed=1)
+    for scale in (1.0, 1000.0):
+        sk = extract_skeleton(sample.points * scale, params=SkeletonParams(thickness=3.0))
+        assert (sk.junctions, sk.ends) == (0, 2) and sk.meta["thickness"] == 3.0
+        assert sk.meta["coverage"] > 0.95
+    with pytest.raises(SliceRigError, match="0.5 to 6 point spacings"):
+        SkeletonParams(thickness=0.01).check()
+
+
+def test_a_blob_is_refused_not_returned():
+    """A solid ball of points is no tube: the result would reach a sliver of it."""
+    rng = np.random.default_rng(3)
+    ball = rng.normal(size=(20_000, 3))
+    ball *= (rng.random(20_000) ** (1 / 3) / np.linalg.norm(ball, axis=1))[:, None]
+    with pytest.raises(SliceRigError, match="not made of tube-like parts|not tubular"):
+        extract_skeleton(ball)
+
+
+# ----------------------------------------------------------------------------- thin parts
+
+
+def _line_tree(rng: np.random.Generator, spacing: float = 0.004, jitter: float = 0.001):
+    """A trunk and two branches as lines of points (a lidar twig: one point across)."""
+    def line(a, b):
+        a, b = np.asarray(a, float), np.asarray(b, float)
+        t = np.arange(0.0, 1.0, spacing / np.linalg.norm(b - a))
+        return a + t[:, None] * (b - a) + rng.normal(scale=jitter, size=(len(t), 3))
+
+    return np.vstack([line((0, 0, 0), (0, 0, 1)), line((0, 0, 1), (0.5, 0, 1.6)), line((0, 0, 1), (-0.4, 0.2, 1.7))])
+
+
+def test_parts_thinner_than_the_sampling_are_followed_along_their_points():
+    points = _line_tree(np.random.default_rng(5))
+    sk = extract_skeleton(points)
+    assert sk.meta["thin_nodes"] > 0
+    assert sk.junctions >= 1 and _parts(len(sk.nodes), sk.edges) == 1
+    # every tip is reached: the skeleton comes within a few spacings of each end
+    for tip in ((0, 0, 0), (0.5, 0, 1.6), (-0.4, 0.2, 1.7)):
+        assert np.min(np.linalg.norm(sk.nodes - tip, axis=1)) < 0.06
+    # and it stays on the points: every node within 3 spacings of one
+    from slice_rig.core.neighbours import Grid
+
+    d = Grid(points, 0.01).knn(sk.nodes, 1)[1][:, 0]
+    assert np.percentile(d, 95) < 0.012
+    assert sk.meta["coverage"] > 0.9
+
+
+def test_geodesic_distance_follows_the_graph():
+    # a path 0-1-2-3 and a shortcut 0-3 that is longer than the path
+    u, v, w = np.array([0, 1, 2, 0]), np.array([1, 2, 3, 3]), np.array([1.0, 1.0, 1.0, 5.0])
+    d = _geodesic(4, np.r_[u, v], np.r_[v, u], np.r_[w, w], np.array([0]))
+    np.testing.assert_allclose(d, [0, 1, 2, 3])
+    np.testing.assert_array_equal(_labels(5, np.array([0, 3]), np.array([1, 4])), [0, 0, 2, 3, 3])
+
+
+# ---------------------------------------------------------------------------- real models
+
+
+@needs_data
+@pytest.mark.parametrize("name", sorted(p.name for p in DATA.glob("*") if p.suffix in (".obj", ".off", ".xyz", ".glb"))
+                         if DATA.is_dir() else [])
+def test_no_real_model_crashes(name):
+    """Every file in ../shared/data gives a skeleton or a refusal that says why."""
+    scan = read_scan(DATA / name)
+    try:
+        sk = extract_skeleton(scan.points, scan.normals, faces=scan.faces)
+    except SliceRigError as ex:
+        assert str(ex)
+        return
+    assert len(sk.edges) and sk.meta["coverage"] >= 0.5
+    assert len(sk.point_ptr) == len(scan.points) + 1 and np.diff(sk.point_ptr).min() > 0
