@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
@@ -11,15 +11,13 @@ import numpy as np
 from .condition import condition
 from .errors import Cancelled, SliceRigError
 from .graph import Tree, build_tree, minimum_spanning_forest
-from .levels import build_levels, sample_spacing
+from .levels import build_levels
 from .neighbours import Grid, csr_rows, run_positions
-from .sampling import voxel_reps
 from .params import SkeletonParams
 from .slices import Slices, find_slices
 from .thin import ThinParts, follow_thin, uncovered
 
 MIN_POINTS = 200
-THIN_POINTS = 100_000  # thin parts are followed on at most this many of the scan's points
 MIN_COVERAGE = 0.5  # a skeleton that reaches less of the scan's points is a failure, not a result
 
 Progress = Callable[[float, str], None]
@@ -142,11 +140,7 @@ def extract_skeleton(points: np.ndarray, normals: np.ndarray | None = None,
         tree = Tree(np.zeros((0, 3)), np.zeros((0, 2), np.int64), np.zeros(0))
     report(0.85, "following thin parts")
     check()
-    # thin parts are followed on the scan's own points (at most THIN_POINTS of them), finer
-    # than level 0 where the planes' cost capped it: a fork of two cables a spacing apart
-    fine, fine_vox, fine_h = _fine(cond.points, voxel, rng)
-    thin = follow_thin(fine, fine_h, slices.reached[fine_vox], tree.nodes, tree.edges, tree.radius)
-    thin = _members_on_level0(thin, fine_vox, len(base.points))
+    thin = follow_thin(base.points, base.spacing, slices.reached, tree.nodes, tree.edges, tree.radius)
     slice_nodes = len(tree.nodes)
     tree, slices = _with_thin(tree, slices, thin)
     if len(tree.edges) == 0:
@@ -173,32 +167,12 @@ def extract_skeleton(points: np.ndarray, normals: np.ndarray | None = None,
     report(1.0, "done")
     k = cond.scale
     meta = {"points": len(p), "distinct": len(p) - cond.merged, "merged": cond.merged, "outliers": cond.outliers,
-            "surface_samples": cond.samples, "spacing": base.spacing * k, "thickness": params.thickness,
+            "surface_samples": cond.samples, "spacing": float(base.spacing * k), "thickness": params.thickness,
             "angle_step": params.angle_step, "noisy": bool(noisy), "slice_nodes": slice_nodes,
             "thin_nodes": len(thin.nodes), "coverage": round(coverage, 4)}
     return Skeleton(cond.to_world(tree.nodes), tree.edges, tree.radius * k, axis, cond.to_world(slices.centre),
                     slices.normal, slices.radius * k, slice_node, slice_ptr, slice_idx, point_ptr, point_idx,
                     time.perf_counter() - start, noisy, meta)
-
-
-def _fine(points: np.ndarray, voxel: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, float]:
-    """The conditioned points (voxel-thinned to at most THIN_POINTS), the level-0 point of
-    each and their sampling."""
-    h = sample_spacing(points, rng)
-    keep = np.arange(len(points))
-    while len(keep) > THIN_POINTS:
-        h *= 1.25
-        keep = voxel_reps(points, h)[0]
-    return points[keep], voxel[keep], h
-
-
-def _members_on_level0(thin: ThinParts, fine_vox: np.ndarray, n0: int) -> ThinParts:
-    """Band pieces' members (fine points) as the level-0 points they fall to, each once."""
-    rows = np.repeat(np.arange(len(thin.nodes)), np.diff(thin.member_ptr))
-    key = np.unique(rows * n0 + fine_vox[thin.member_idx])
-    rows, idx = key // n0, key % n0
-    ptr = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=len(thin.nodes)))])
-    return replace(thin, member_ptr=ptr, member_idx=idx)
 
 
 def _with_thin(tree: Tree, slices: Slices, thin: ThinParts) -> tuple[Tree, Slices]:

@@ -11,11 +11,9 @@ line of them alike), and pieces of consecutive bands that touch are joined. A fo
 as a band that falls into two pieces.
 
 Only points on no slice's ring and farther from the slice skeleton than COVERED of its
-local radius (plus COVERED_SPACINGS spacings) are followed, and only through band pieces
-at most THICK spacings in radius (thin, as the name says: a thick part whose rings did
-not resolve gives arcs of its surface, whose centroids lie on no axis); a run shorter
-than MIN_BANDS bands or than LONG times its width, or with fewer than MIN_POINTS points,
-is no part. Every band piece is also a slice of the
+local radius (plus COVERED_SPACINGS spacings) are followed; a run shorter than MIN_BANDS
+bands or than LONG times its widest piece, or with fewer than MIN_POINTS points, is no
+part. Every band piece is also a slice of the
 result (centre, radius, its points), so binding sees these parts like any other.
 """
 
@@ -35,8 +33,6 @@ COVERED_SPACINGS = 2.0  # ... plus this many spacings
 MIN_POINTS = 12  # a run of uncovered points smaller than this is no part
 MIN_BANDS = 3  # ... and so is one shorter than this many bands
 LONG = 3.0  # ... or than this many times its widest piece's radius
-THICK = 3.0  # a band piece is followed while its radius is at most this many spacings
-RUN = 10  # a run of thin pieces that starts nowhere (not at its part's root) needs this many
 TWIG = 2.0  # a twig shorter than this many (fork radius + band) is scatter, pruned
 
 
@@ -195,23 +191,10 @@ def follow_thin(points: np.ndarray, spacing: float, reached: np.ndarray, nodes: 
     width = np.zeros(len(ids))
     np.maximum.at(width, piece_part, rad)
     size = np.bincount(part, minlength=len(ids))
-    good_part = (size >= MIN_POINTS) & (length >= np.maximum(MIN_BANDS * BAND * spacing, LONG * width))
-    # ... and thin: a piece wider than THICK spacings is an arc of a thick part's surface
-    # (a torso whose rings did not resolve), whose centroid lies on no axis
-    good = good_part[piece_part] & (rad <= THICK * spacing)
+    good = ((size >= MIN_POINTS) & (length >= np.maximum(MIN_BANDS * BAND * spacing, LONG * width)))[piece_part]
     # pieces of successive bands that touch are joined; the tree of that graph by length
     step = (band[v] > band[u]) & good[piece[u]] & good[piece[v]]  # a link across a gap may skip a band
     pairs = np.unique(np.stack([piece[u[step]], piece[v[step]]], axis=1), axis=0)
-    # a short run of thin pieces that does not reach back to its part's first band is a
-    # fragment of a thick region (a leaf, a wing: a sheet whose bands are too wide to
-    # follow, with thin scraps at its edges): no part
-    piece_band = np.zeros(n_pieces, np.int64)
-    piece_band[piece] = band
-    run = _labels(n_pieces, pairs[:, 0], pairs[:, 1])
-    keep_run = np.zeros(n_pieces, bool)
-    keep_run[run[(piece_band == 0) & good]] = True
-    keep_run |= np.bincount(run[np.unique(pairs.ravel())], minlength=n_pieces) >= RUN
-    pairs = pairs[keep_run[run[pairs[:, 0]]]]
     pairs = _forest(centre, pairs)
     pairs = _prune(centre, rad + BAND * spacing, pairs)
     centre = _smooth(centre, pairs)

@@ -136,7 +136,8 @@ class Outcome:
         if self.nodes is not None:
             parts.append(f"{self.nodes} skeleton nodes, {self.junctions} junctions")
         if self.coverage is not None:
-            parts.append(f"{self.coverage:.0%} of the points reached, slabs {self.thickness:g} x {self.spacing:.3g} spacing")
+            parts.append(f"{self.coverage:.0%} of the points reached, slabs {self.thickness:g} spacings "
+                         f"of {self.spacing:.3g}")
         if self.bones is not None:
             parts.append(f"{self.bones} bones")
         if self.unweighted is not None:

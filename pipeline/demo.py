@@ -75,7 +75,6 @@ def link_cloud(bpy, name: str, points: np.ndarray, faces: np.ndarray | None = No
         mesh.polygons.foreach_set("loop_start", np.arange(0, 3 * len(faces), 3, dtype=np.int32))
         mesh.polygons.foreach_set("loop_total", np.full(len(faces), 3, np.int32))
     mesh.update()
-    mesh.validate()
     obj = bpy.data.objects.new(name, mesh)
     bpy.context.scene.collection.objects.link(obj)
     return obj
