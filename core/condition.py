@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import SliceRigError
+from .levels import sample_spacing
 from .neighbours import Grid
 
 MERGE = 1e-6  # points closer than this share of the diagonal are one point
@@ -55,11 +56,11 @@ def condition(points: np.ndarray, faces: np.ndarray | None, rng: np.random.Gener
     lo, hi = points.min(axis=0), points.max(axis=0)
     offset = 0.5 * (lo + hi)
     scale = float(np.linalg.norm(hi - lo))
-    if not np.isfinite(scale) or scale <= 0.0:
+    if scale <= 0.0:
         raise SliceRigError("All points are at one place: there is no shape to cut. "
                             "Check that the object's vertices are not all merged into one.")
     rel = (points - offset) / scale
-    if not np.all(np.isfinite(rel)):
+    if not np.isfinite(scale) or not np.all(np.isfinite(rel)):
         raise SliceRigError("The coordinates are too large to compute with (beyond 1e300); "
                             "scale the scan down and try again.")
     # duplicates: one point per cell of MERGE, then again on a grid shifted by half a cell
@@ -68,11 +69,13 @@ def condition(points: np.ndarray, faces: np.ndarray | None, rng: np.random.Gener
     again, of_first = _merge(rel[first], 0.5)
     first, of_input = first[again], of_first[of_input]
     unique = rel[first]
-    kept, outliers = _isolated(unique)
+    # the typical gap only sizes search grids: its own generator leaves `rng` as it was
+    gap = sample_spacing(unique, np.random.default_rng(0))
+    kept, outliers = _isolated(unique, gap)
     if outliers:
         # an outlier input point stands as its nearest kept point
         new_id = np.cumsum(kept) - 1
-        nearest = Grid(unique[kept], _typical_gap(unique[kept]) * 4.0).knn(unique[~kept], 1)[0][:, 0]
+        nearest = Grid(unique[kept], 4.0 * gap).knn(unique[~kept], 1)[0][:, 0]
         new_id[~kept] = nearest
         of_input = new_id[of_input]
         unique = unique[kept]
@@ -93,20 +96,10 @@ def _merge(rel: np.ndarray, shift: float) -> tuple[np.ndarray, np.ndarray]:
     return first, inverse.ravel()
 
 
-def _typical_gap(points: np.ndarray) -> float:
-    """Median distance to the nearest other point (on a subset of at most 4000)."""
-    step = max(1, len(points) // 4000)
-    sub = points[::step]
-    cell = float(np.ptp(sub, axis=0).max()) / 20.0 or 1.0
-    d = Grid(sub, cell).knn(sub, 2)[1][:, 1]
-    return float(np.median(d)) * np.sqrt(len(sub) / len(points))
-
-
-def _isolated(points: np.ndarray) -> tuple[np.ndarray, int]:
-    """Which points to keep (not isolated) and how many were not."""
+def _isolated(points: np.ndarray, gap: float) -> tuple[np.ndarray, int]:
+    """Which points to keep (not isolated; `gap`: their typical spacing) and how many were not."""
     if len(points) <= 4 * OUTLIER_K:
         return np.ones(len(points), bool), 0
-    gap = _typical_gap(points)
     d = Grid(points, 2.0 * gap).knn(points, OUTLIER_K + 1)[1][:, OUTLIER_K]
     keep = d <= OUTLIER * float(np.median(d))
     return keep, int(np.sum(~keep))

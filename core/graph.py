@@ -490,6 +490,19 @@ def chains(adj: list[set[int]]) -> list[list[int]]:
     return out
 
 
+def node_axes(nodes: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """Unit tangent per node: the mean direction of its edges, signs aligned."""
+    axis = np.zeros_like(nodes)
+    if len(edges):
+        d = nodes[edges[:, 1]] - nodes[edges[:, 0]]
+        d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
+        np.add.at(axis, edges[:, 0], d)
+        np.add.at(axis, edges[:, 1], d)
+    length = np.linalg.norm(axis, axis=1)
+    axis[length < 1e-9] = (0.0, 0.0, 1.0)
+    return axis / np.maximum(np.linalg.norm(axis, axis=1, keepdims=True), 1e-12)
+
+
 # ----------------------------------------------------------------------------- chains
 
 

@@ -10,7 +10,7 @@ import numpy as np
 
 from .condition import condition
 from .errors import Cancelled, SliceRigError
-from .graph import Tree, build_tree, minimum_spanning_forest
+from .graph import Tree, build_tree, minimum_spanning_forest, node_axes
 from .levels import build_levels
 from .neighbours import Grid, csr_rows, run_positions
 from .params import SkeletonParams
@@ -163,7 +163,7 @@ def extract_skeleton(points: np.ndarray, normals: np.ndarray | None = None,
     # input point -> its conditioned point -> that point's level-0 voxel
     point_ptr, point_idx, slice_ptr, slice_idx = _expand_members(slices.member_ptr, slices.member_idx,
                                                                  voxel[cond.of_input], len(levels[0].points))
-    axis = _node_axes(tree.nodes, tree.edges)
+    axis = node_axes(tree.nodes, tree.edges)
     report(1.0, "done")
     k = cond.scale
     meta = {"points": len(p), "distinct": len(p) - cond.merged, "merged": cond.merged, "outliers": cond.outliers,
@@ -220,16 +220,3 @@ def _expand_members(ptr: np.ndarray, idx: np.ndarray, voxel: np.ndarray, n_vox: 
     slice_ptr = np.concatenate([[0], np.cumsum(np.bincount(rows, weights=per_member, minlength=n_slices).astype(np.int64))])
     slice_idx = vp_points.astype(wide)[run_positions(vp_ptr[idx], per_member)]
     return point_ptr, point_idx, slice_ptr, slice_idx
-
-
-def _node_axes(nodes: np.ndarray, edges: np.ndarray) -> np.ndarray:
-    """Unit tangent per node: the mean direction of its edges, signs aligned."""
-    axis = np.zeros_like(nodes)
-    if len(edges):
-        d = nodes[edges[:, 1]] - nodes[edges[:, 0]]
-        d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
-        np.add.at(axis, edges[:, 0], d)
-        np.add.at(axis, edges[:, 1], d)
-    length = np.linalg.norm(axis, axis=1)
-    axis[length < 1e-9] = (0.0, 0.0, 1.0)
-    return axis / np.maximum(np.linalg.norm(axis, axis=1, keepdims=True), 1e-12)

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .graph import _adjacency, minimum_spanning_forest, node_axes, prune_twigs
 from .neighbours import Grid, run_positions
 
 BAND = 2.0  # band width of the geodesic distance, in level-0 spacings
@@ -195,7 +196,7 @@ def follow_thin(points: np.ndarray, spacing: float, reached: np.ndarray, nodes: 
     # pieces of successive bands that touch are joined; the tree of that graph by length
     step = (band[v] > band[u]) & good[piece[u]] & good[piece[v]]  # a link across a gap may skip a band
     pairs = np.unique(np.stack([piece[u[step]], piece[v[step]]], axis=1), axis=0)
-    pairs = _forest(centre, pairs)
+    pairs = minimum_spanning_forest(centre, pairs) if len(pairs) else pairs.reshape(-1, 2)
     pairs = _prune(centre, rad + BAND * spacing, pairs)
     centre = _smooth(centre, pairs)
     # the first band of a part that grew from the slice skeleton joins its nearest node
@@ -209,7 +210,7 @@ def follow_thin(points: np.ndarray, spacing: float, reached: np.ndarray, nodes: 
     attach = attach[used[attach[:, 0]]]
     if not used.any():
         return empty
-    normal = _directions(centre, pairs)
+    normal = node_axes(centre, pairs)
     new = np.cumsum(used) - 1
     members = ids[np.argsort(piece, kind="stable")]
     keep_p = np.flatnonzero(used)
@@ -220,23 +221,12 @@ def follow_thin(points: np.ndarray, spacing: float, reached: np.ndarray, nodes: 
                      np.concatenate([[0], np.cumsum(m_counts)]), m_idx.astype(np.int64))
 
 
-def _forest(pos: np.ndarray, pairs: np.ndarray) -> np.ndarray:
-    """Kruskal by Euclidean length: the band graph without its loops."""
-    if not len(pairs):
-        return pairs.reshape(-1, 2)
-    from .graph import minimum_spanning_forest
-
-    return minimum_spanning_forest(pos, pairs)
-
-
 def _prune(centre: np.ndarray, reach: np.ndarray, pairs: np.ndarray) -> np.ndarray:
     """Twigs shorter than TWIG times (their fork piece's radius plus a band) are band
     scatter (a bump, a leaf, a noise speck): removed, the shortest first, as the slice
     skeleton's twigs are."""
     if not len(pairs):
         return pairs
-    from .graph import _adjacency, prune_twigs
-
     adj = _adjacency(len(centre), pairs)
     prune_twigs(centre, reach, adj, TWIG)
     out = np.array([(a, b) for a in range(len(adj)) for b in adj[a] if a < b], np.int64)
@@ -255,16 +245,3 @@ def _smooth(centre: np.ndarray, pairs: np.ndarray, passes: int = 3) -> np.ndarra
         np.add.at(total, pairs[:, 1], p[pairs[:, 0]])
         p[inner] = 0.5 * p[inner] + 0.25 * total[inner]
     return p
-
-
-def _directions(centre: np.ndarray, pairs: np.ndarray) -> np.ndarray:
-    """Each piece's direction along its part: the mean of its edges' (signs aligned)."""
-    d = np.zeros_like(centre)
-    if len(pairs):
-        e = centre[pairs[:, 1]] - centre[pairs[:, 0]]
-        e /= np.maximum(np.linalg.norm(e, axis=1, keepdims=True), 1e-12)
-        np.add.at(d, pairs[:, 0], e)
-        np.add.at(d, pairs[:, 1], e)
-    bad = np.linalg.norm(d, axis=1) < 1e-9
-    d[bad] = (0.0, 0.0, 1.0)
-    return d / np.linalg.norm(d, axis=1, keepdims=True)
