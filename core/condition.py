@@ -12,8 +12,8 @@ stages can rely on:
 - exact and near-exact duplicates (closer than MERGE of the diagonal) merged;
 - a mesh's triangles sampled uniformly by area, SAMPLES_PER_EDGE points along a typical
   edge, so every cross-section holds a ring of points whatever the tessellation;
-- isolated points dropped: a point whose OUTLIER_K-th nearest neighbour is more than
-  OUTLIER times the typical such distance away belongs to no surface.
+- isolated points dropped: a point with fewer than OUTLIER_K others within some OUTLIER
+  point spacings belongs to no surface.
 
 Every input point keeps a place (`of_input`): its merged copy, or for a dropped outlier
 the nearest kept point, so binding still weights every original vertex.
@@ -32,8 +32,8 @@ from .neighbours import Grid
 MERGE = 1e-6  # points closer than this share of the diagonal are one point
 SAMPLES_PER_EDGE = 3.0  # surface samples per typical (median) mesh edge length
 MESH_SAMPLES = (20_000, 300_000)  # least and most surface samples of a mesh
-OUTLIER_K = 4
-OUTLIER = 8.0
+OUTLIER_K = 4  # a point with fewer others than this ...
+OUTLIER = 5.0  # ... in the 3 x 3 x 3 cells of this many spacings around it is isolated
 
 
 @dataclass(frozen=True, eq=False)
@@ -97,11 +97,21 @@ def _merge(rel: np.ndarray, shift: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _isolated(points: np.ndarray, gap: float) -> tuple[np.ndarray, int]:
-    """Which points to keep (not isolated; `gap`: their typical spacing) and how many were not."""
-    if len(points) <= 4 * OUTLIER_K:
-        return np.ones(len(points), bool), 0
-    d = Grid(points, 2.0 * gap).knn(points, OUTLIER_K + 1)[1][:, OUTLIER_K]
-    keep = d <= OUTLIER * float(np.median(d))
+    """Which points to keep and how many were isolated: fewer than OUTLIER_K others in the
+    block of 3 x 3 x 3 cells of OUTLIER spacings (`gap`) around their own. Counted per
+    cell over sorted cell keys, so a million points cost a few vectorised passes."""
+    ijk = np.floor((points - points.min(axis=0)) / (OUTLIER * gap)).astype(np.int64) + 1
+    dims = ijk.max(axis=0) + 2
+    key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+    cells, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+    cell_ijk = np.stack([cells // (dims[1] * dims[2]), cells // dims[2] % dims[1], cells % dims[2]], axis=1)
+    around = np.zeros(len(cells), np.int64)
+    for off in np.stack(np.meshgrid(*[np.arange(-1, 2)] * 3, indexing="ij"), axis=-1).reshape(-1, 3):
+        other = cell_ijk + off
+        k = (other[:, 0] * dims[1] + other[:, 1]) * dims[2] + other[:, 2]
+        at = np.minimum(np.searchsorted(cells, k), len(cells) - 1)
+        around += np.where(cells[at] == k, counts[at], 0)
+    keep = (around[inverse.ravel()] - 1) >= OUTLIER_K
     return keep, int(np.sum(~keep))
 
 

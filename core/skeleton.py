@@ -140,16 +140,18 @@ def extract_skeleton(points: np.ndarray, normals: np.ndarray | None = None,
         tree = Tree(np.zeros((0, 3)), np.zeros((0, 2), np.int64), np.zeros(0))
     report(0.85, "following thin parts")
     check()
-    thin = follow_thin(base.points, base.spacing, slices.reached, tree.nodes, tree.edges, tree.radius)
+    beyond = uncovered(base.points, base.spacing, tree.nodes, tree.edges, tree.radius)
+    thin = follow_thin(base.points, base.spacing, beyond & ~slices.reached, tree.nodes, tree.radius)
     slice_nodes = len(tree.nodes)
     tree, slices = _with_thin(tree, slices, thin)
     if len(tree.edges) == 0:
         raise SliceRigError("No cross-section closed around any seed and no part could be followed along its "
                             "points: the shape is not tubular at any scale the points resolve. Check that the "
                             "object is a scan of a body, limb, plant or pipe.")
-    # how much of the scan the skeleton reaches, over the input points
-    far = uncovered(base.points, base.spacing, np.zeros(len(base.points), bool), tree.nodes, tree.edges, tree.radius)
-    coverage = 1.0 - float(np.mean(far[voxel[cond.of_input]]))
+    # how much of the scan the skeleton reaches, over the input points: those within the
+    # slice skeleton's reach or on a followed thin part
+    beyond[thin.member_idx] = False
+    coverage = 1.0 - float(np.mean(beyond[voxel[cond.of_input]]))
     if coverage < MIN_COVERAGE:
         raise SliceRigError(f"The skeleton reaches only {coverage:.0%} of the points (within two local radii): "
                             "the scan is not made of tube-like parts at any scale its points resolve (a blob, a "

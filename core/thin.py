@@ -119,11 +119,10 @@ def _graph(points: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray, 
     return np.concatenate([u, v]), np.concatenate([v, u]), np.concatenate([w, w])
 
 
-def uncovered(points: np.ndarray, spacing: float, reached: np.ndarray, nodes: np.ndarray, edges: np.ndarray,
+def uncovered(points: np.ndarray, spacing: float, nodes: np.ndarray, edges: np.ndarray,
               radius: np.ndarray) -> np.ndarray:
-    """Points on no slice's ring that also lie farther from the skeleton (its edges,
-    sampled every half spacing) than COVERED local radii plus COVERED_SPACINGS spacings
-    (an end cap, the scatter at a fork: the slice skeleton holds them already)."""
+    """Points farther from the skeleton (its edges, sampled every half spacing) than
+    COVERED local radii plus COVERED_SPACINGS spacings: out of its reach."""
     if not len(nodes):
         return np.ones(len(points), bool)
     samples, rad = [nodes], [radius]
@@ -135,18 +134,18 @@ def uncovered(points: np.ndarray, spacing: float, reached: np.ndarray, nodes: np
         samples.append(a[e] + t[:, None] * (b[e] - a[e]))
         rad.append((1 - t) * radius[edges[e, 0]] + t * radius[edges[e, 1]])
     samples, rad = np.concatenate(samples), np.concatenate(rad)
-    near, dist = Grid(samples, 2.0 * spacing).knn(points, 1)
-    return ~reached & (dist[:, 0] > COVERED * rad[near[:, 0]] + COVERED_SPACINGS * spacing)
+    # cells about a radius wide: most points lie a radius or so from the skeleton
+    near, dist = Grid(samples, max(float(np.median(radius)), spacing)).knn(points, 1)
+    return dist[:, 0] > COVERED * rad[near[:, 0]] + COVERED_SPACINGS * spacing
 
 
-def follow_thin(points: np.ndarray, spacing: float, reached: np.ndarray, nodes: np.ndarray, edges: np.ndarray,
+def follow_thin(points: np.ndarray, spacing: float, far: np.ndarray, nodes: np.ndarray,
                 radius: np.ndarray) -> ThinParts:
-    """The parts of `points` (level-0 points, sampling `spacing`; `reached`: on a slice's
-    ring) that the slice skeleton (nodes, edges, radius) does not hold, followed by
-    geodesic bands."""
+    """The parts of `points` (level-0 points, sampling `spacing`) made of the points `far`
+    (on no slice's ring and out of the slice skeleton's reach, see `uncovered`), followed
+    by geodesic bands and joined to the skeleton (nodes, radius) where they touch it."""
     empty = ThinParts(np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)), np.zeros((0, 2), np.int64),
                       np.zeros((0, 2), np.int64), np.zeros(1, np.int64), np.zeros(0, np.int64))
-    far = uncovered(points, spacing, reached, nodes, edges, radius)
     if far.sum() < MIN_POINTS:
         return empty
     gu, gv, gw = _graph(points, spacing)
