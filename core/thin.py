@@ -170,6 +170,7 @@ def follow_thin(points: np.ndarray, spacing: float, far: np.ndarray, nodes: np.n
         firsts = order[np.r_[True, part[order[1:]] != part[order[:-1]]]]
         roots[firsts[np.isin(part[firsts], loose)]] = True
     dist = _geodesic(len(ids), u, v, w, np.flatnonzero(roots))
+    dist[~np.isfinite(dist)] = 0.0  # every part has a root; kept safe all the same
     band = np.floor(dist / (BAND * spacing)).astype(np.int64)
     # pieces: connected within one band
     same = band[u] == band[v]
