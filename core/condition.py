@@ -33,7 +33,7 @@ MERGE = 1e-6  # points closer than this share of the diagonal are one point
 SAMPLES_PER_EDGE = 3.0  # surface samples per typical (median) mesh edge length
 MESH_SAMPLES = (20_000, 300_000)  # least and most surface samples of a mesh
 OUTLIER_K = 4  # a point with fewer others than this ...
-OUTLIER = 5.0  # ... in the 3 x 3 x 3 cells of this many spacings around it is isolated
+OUTLIER = 10.0  # ... in the 3 x 3 x 3 cells of this many spacings around it is isolated
 
 
 @dataclass(frozen=True, eq=False)

@@ -87,7 +87,8 @@ def _denoised_base(points: np.ndarray, reps: np.ndarray, voxel: np.ndarray, sub:
     for _ in range(PASSES):
         both = averaged(smooth, sub_spacing, np.vstack([smooth, rep_smooth]))  # one search for both
         smooth, rep_smooth = both[: len(sub)], both[len(sub) :]
-        if thickness(smooth, sub_spacing, rng) <= CLEAN:
+        # measured on its own generator: `rng` goes on as after one pass
+        if thickness(smooth, sub_spacing, np.random.default_rng(0)) <= CLEAN:
             break
     spacing = sub_spacing * 0.9
     while voxel_count(smooth, spacing) > max_points:
