@@ -38,9 +38,8 @@ OUTLIER = 10.0  # ... in the 3 x 3 x 3 cells of this many spacings around it is 
 
 @dataclass(frozen=True, eq=False)
 class Conditioned:
-    points: np.ndarray  # (M,3) relative coordinates: the first `vertices` are the merged input points
+    points: np.ndarray  # (M,3) relative coordinates: the merged input points, then the surface samples
     of_input: np.ndarray  # (N,) the conditioned point each input point is
-    vertices: int  # merged input points kept (the rest of `points` are surface samples)
     offset: np.ndarray  # (3,) world = relative * scale + offset
     scale: float
     merged: int  # input points that were duplicates of another
@@ -83,7 +82,7 @@ def condition(points: np.ndarray, faces: np.ndarray | None, rng: np.random.Gener
     if faces is not None and len(faces):
         samples = _surface_samples(rel, np.asarray(faces, np.int64), rng)
     cloud = np.vstack([unique, samples]) if len(samples) else unique
-    return Conditioned(cloud, of_input, len(unique), offset, scale, len(points) - len(first), outliers, len(samples))
+    return Conditioned(cloud, of_input, offset, scale, len(points) - len(first), outliers, len(samples))
 
 
 def _merge(rel: np.ndarray, shift: float) -> tuple[np.ndarray, np.ndarray]:

@@ -151,7 +151,8 @@ def extract_skeleton(points: np.ndarray, normals: np.ndarray | None = None,
     # how much of the scan the skeleton reaches, over the input points: those within the
     # slice skeleton's reach or on a followed thin part
     beyond[thin.member_idx] = False
-    coverage = 1.0 - float(np.mean(beyond[voxel[cond.of_input]]))
+    point_voxel = voxel[cond.of_input]  # input point -> its conditioned point -> its level-0 voxel
+    coverage = 1.0 - float(np.mean(beyond[point_voxel]))
     if coverage < MIN_COVERAGE:
         raise SliceRigError(f"The skeleton reaches only {coverage:.0%} of the points (within two local radii): "
                             "the scan is not made of tube-like parts at any scale its points resolve (a blob, a "
@@ -162,9 +163,8 @@ def extract_skeleton(points: np.ndarray, normals: np.ndarray | None = None,
     slice_node = Grid(tree.nodes, cell).knn(slices.centre, 1)[0][:, 0]
 
     report(0.9, "mapping slices to points")
-    # input point -> its conditioned point -> that point's level-0 voxel
     point_ptr, point_idx, slice_ptr, slice_idx = _expand_members(slices.member_ptr, slices.member_idx,
-                                                                 voxel[cond.of_input], len(levels[0].points))
+                                                                 point_voxel, len(levels[0].points))
     axis = node_axes(tree.nodes, tree.edges)
     report(1.0, "done")
     k = cond.scale
