@@ -1,10 +1,10 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Command line: `python -m slice_rig COMMAND ...`.
 
-    skeleton IN OUT.json [--thickness K] [--angle-step DEG]
-        Curve-skeleton of a scan file (PLY, OFF, OBJ, glTF, XYZ; faces are used) as JSON
+    skeleton IN OUT.json [--thickness K] [--angle-step DEG] [--allow-external]
+        Curve-skeleton of a scan file (PLY, OFF, OBJ, STL, glTF, XYZ; faces are used) as JSON
         {"nodes": [[x,y,z],...], "edges": [[i,j],...], "radius": [...]}.
-    rig INPUT... --out DIR [--jobs N] [--animate]
+    rig INPUT... --out DIR [--jobs N] [--animate] [--allow-external]
         Rig scan files and folders headless through bpy (pipeline/batch.py): writes
         DIR/<stem>.blend, .glb, .abc and .json per file, one progress line per file.
 
@@ -26,7 +26,7 @@ def _cmd_skeleton(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from .core.params import SkeletonParams
-    from .core.pointio import read_scan, write_skeleton_json
+    from .core.pointio import check_output, read_scan, write_skeleton_json
     from .core.skeleton import extract_skeleton
 
     start = time.perf_counter()
@@ -35,8 +35,9 @@ def _cmd_skeleton(args: argparse.Namespace) -> int:
         params = replace(params, thickness=args.thickness)
     if args.angle_step is not None:
         params = replace(params, angle_step=args.angle_step)
-    params.check()  # before reading: a bad option fails at once
-    scan = read_scan(args.input)
+    params.check()  # before reading: a bad option or output fails at once
+    check_output(args.output, ".json")
+    scan = read_scan(args.input, external=args.allow_external)
     skeleton = extract_skeleton(scan.points, scan.normals, params, faces=scan.faces)
     write_skeleton_json(args.output, skeleton)
     points = scan.points
@@ -52,7 +53,7 @@ def _cmd_rig(args: argparse.Namespace) -> int:
     # --jobs 1, else only in the worker processes), never at the top of a module.
     from .pipeline import batch
 
-    return batch.run(args.inputs, args.out, jobs=args.jobs, animate=args.animate)
+    return batch.run(args.inputs, args.out, jobs=args.jobs, animate=args.animate, external=args.allow_external)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -62,14 +63,16 @@ def _parser() -> argparse.ArgumentParser:
     commands.required = True
 
     sk = commands.add_parser("skeleton", help="point file -> curve-skeleton JSON",
-                             description="Read a scan file (PLY, OFF, OBJ, glTF, XYZ; a mesh's faces are sampled), extract its curve-skeleton "
+                             description="Read a scan file (PLY, OFF, OBJ, STL, glTF, XYZ; a mesh's faces are sampled), extract its curve-skeleton "
                                          "and write it as JSON (nodes, edges, radius).")
-    sk.add_argument("input", metavar="IN", help="scan file: .ply, .off, .obj, .glb, .gltf or .xyz")
+    sk.add_argument("input", metavar="IN", help="scan file: .ply, .off, .obj, .stl, .glb, .gltf or .xyz")
     sk.add_argument("output", metavar="OUT.json", help="where to write the skeleton")
     sk.add_argument("--thickness", type=float, metavar="K",
                     help="slab thickness in point spacings of the level a slice is cut on (default 1.5)")
     sk.add_argument("--angle-step", type=float, metavar="DEG",
                     help="angle step of the plane sweeps in degrees (default: 5)")
+    sk.add_argument("--allow-external", action="store_true",
+                    help="read files the scan names outside its own folder (an OBJ's materials, glTF buffers)")
     sk.set_defaults(handler=_cmd_skeleton)
 
     rig = commands.add_parser("rig", help="scan files or folders -> rigged .blend, .glb and skeleton .json",
@@ -91,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {ex}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("error: interrupted", file=sys.stderr)
+        print("error: interrupted; only complete output sets were kept", file=sys.stderr)
         return 130
 
 

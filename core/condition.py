@@ -53,15 +53,18 @@ class Conditioned:
 def condition(points: np.ndarray, faces: np.ndarray | None, rng: np.random.Generator) -> Conditioned:
     """The conditioned cloud of checked, finite points (N,3) and optional triangles (F,3)."""
     lo, hi = points.min(axis=0), points.max(axis=0)
-    offset = 0.5 * (lo + hi)
-    scale = float(np.linalg.norm(hi - lo))
+    offset = lo + 0.5 * (hi - lo)
+    extent = hi - lo
+    widest = float(extent.max())
+    # the diagonal without squaring the extents (1e-300 squared is 0, 1e300 squared inf)
+    scale = widest * float(np.linalg.norm(extent / widest)) if widest > 0 else 0.0
     if scale <= 0.0:
         raise SliceRigError("All points are at one place: there is no shape to cut. "
                             "Check that the object's vertices are not all merged into one.")
     rel = (points - offset) / scale
     if not np.isfinite(scale) or not np.all(np.isfinite(rel)):
-        raise SliceRigError("The coordinates are too large to compute with (beyond 1e300); "
-                            "scale the scan down and try again.")
+        raise SliceRigError("The coordinates are too large to compute with (near the largest number a "
+                            "computer holds, 1.8e308); scale the scan down and try again.")
     # duplicates: one point per cell of MERGE, then again on a grid shifted by half a cell
     # (two copies either side of a cell wall share the shifted cell)
     first, of_input = _merge(rel, 0.0)

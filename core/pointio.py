@@ -10,20 +10,27 @@
   as `NOFF_SK`); a NOFF file whose lines hold only x y z is read as plain points;
 - OBJ: `v` and `f` lines; `vn` lines are taken as normals only when there is exactly
   one per `v`;
+- STL: binary and ascii, every triangle's corners (conditioning merges the copies);
 - glTF 2.0 (.glb, or .gltf with embedded or same-folder buffers): every mesh primitive's
   triangles in the rest pose (skinned meshes through their joints, as glTF skins them);
 - XYZ (also .pts, .txt, .asc): `x y z [nx ny nz ...]` per line, whitespace or commas;
   columns 4-6 are normals only if they are unit vectors (so colours are never mistaken).
 
 Bodies are parsed by numpy in one go (np.frombuffer / np.loadtxt); Python only walks the
-header lines. Every problem raises SliceRigError naming the file and what is wrong.
+header lines. Every problem raises SliceRigError naming the file and what is wrong:
+a count the file cannot hold, NaN or infinite coordinates, a pipe or a device instead of
+a file, a reference to a file outside the scan's folder (`external_files`). Writers
+write to a temporary name beside the target and rename it, so a target is either the
+old file or the whole new one.
 """
 
 from __future__ import annotations
 
 import io
 import json
+import os
 import re
+import stat
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,7 +39,7 @@ import numpy as np
 
 from .errors import SliceRigError
 
-SUFFIXES = {".ply": "PLY", ".off": "OFF", ".obj": "OBJ", ".glb": "GLTF", ".gltf": "GLTF",
+SUFFIXES = {".ply": "PLY", ".off": "OFF", ".obj": "OBJ", ".stl": "STL", ".glb": "GLTF", ".gltf": "GLTF",
             ".xyz": "XYZ", ".pts": "XYZ", ".txt": "XYZ", ".asc": "XYZ"}
 
 _PLY_TYPES = {
@@ -64,17 +71,32 @@ class Scan:
     faces: np.ndarray | None = None
 
 
-def read_scan(path) -> Scan:
-    """The points, normals and faces of a PLY, OFF, OBJ, glTF or XYZ file.
+def read_scan(path, external: bool = False) -> Scan:
+    """The points, normals and faces of a PLY, OFF, OBJ, STL, glTF or XYZ file.
 
     The format comes from the extension; a file whose extension is not known is
     recognised by its `ply` / `OFF` / `glTF` header. Polygons are split into triangles
-    (fans); faces that name a vertex the file does not have are refused."""
+    (fans); faces that name a vertex the file does not have are refused, and so are
+    NaN or infinite coordinates. Only regular files are read (a pipe or a device could
+    block forever). A file that refers to others outside its own folder (an OBJ's
+    material library, a glTF's buffers or images) is refused unless `external`."""
     path = Path(path)
     try:
+        info = path.stat()
+    except OSError as ex:
+        raise _error(path, f"{ex.strerror or ex}.") from None
+    if stat.S_ISDIR(info.st_mode):
+        raise _error(path, "it is a folder, not a point file.")
+    if not stat.S_ISREG(info.st_mode):
+        raise _error(path, "it is not a regular file (a pipe, a device or a socket); save the scan to a file first.")
+    if not external:
+        outside = external_files(path)
+        if outside:
+            raise _error(path, f"it refers to {outside[0]!r} outside its own folder"
+                               f"{f' (and {len(outside) - 1} more)' if len(outside) > 1 else ''}; "
+                               "move the files next to the scan, or allow it (--allow-external).")
+    try:
         data = path.read_bytes()
-    except IsADirectoryError:
-        raise _error(path, "it is a folder, not a point file.") from None
     except OSError as ex:
         raise _error(path, f"{ex.strerror or ex}.") from None
     if not data or data.isspace():
@@ -87,12 +109,20 @@ def read_scan(path) -> Scan:
         kind = "PLY"  # a PLY file under another name
     if kind == "GLTF" and not data.startswith(b"glTF") and data.lstrip()[:1] != b"{":
         raise _error(path, "neither binary glTF (it starts with 'glTF') nor glTF JSON.")
-    if kind not in ("PLY", "GLTF") and _looks_binary(data):
+    if kind == "STL" and data[:5].lower() == b"solid" and b"facet" in data[:4096] and not _looks_binary(data):
+        kind = "STL_TEXT"
+    if kind not in ("PLY", "GLTF", "STL") and _looks_binary(data):
         raise _error(path, f"it holds binary data, not {kind} text; is it really a {path.suffix or kind} file?")
-    reader = {"PLY": _read_ply, "OFF": _read_off, "OBJ": _read_obj, "XYZ": _read_xyz, "GLTF": _read_gltf}[kind]
+    reader = {"PLY": _read_ply, "OFF": _read_off, "OBJ": _read_obj, "XYZ": _read_xyz, "GLTF": _read_gltf,
+              "STL": _read_stl, "STL_TEXT": _read_stl_text}[kind]
     scan = reader(path, data)
     if len(scan.points) == 0:
-        raise _error(path, f"the {kind} file holds no points.")
+        raise _error(path, f"the {kind.split('_')[0]} file holds no points.")
+    bad = np.flatnonzero(~np.all(np.isfinite(scan.points), axis=1))
+    if len(bad):
+        raise _error(path, f"{len(bad)} of {len(scan.points)} vertices have NaN or infinite coordinates "
+                           f"(the first is vertex {int(bad[0])}); the file is damaged or not in the format "
+                           "its header says (e.g. the wrong byte order).")
     faces = scan.faces
     if faces is not None:
         faces = np.asarray(faces, np.int64).reshape(-1, 3)
@@ -427,8 +457,8 @@ def _read_gltf(path, data: bytes) -> Scan:
     """Triangles of every mesh primitive, in the rest pose: a node's mesh through the
     node's world matrix, a skinned one through its joints (sum of weight x joint world
     matrix x inverse bind matrix, as glTF skins; the mesh node's own matrix is not used).
-    Buffers: the GLB's binary chunk, data: URIs, or files beside the .gltf (never outside
-    its folder)."""
+    Buffers: the GLB's binary chunk, data: URIs, or files the .gltf names (read_scan
+    refuses those outside its folder unless told otherwise)."""
     try:
         doc, blob = _gltf_document(path, data)
         nodes = doc.get("nodes", [])
@@ -542,12 +572,8 @@ class _GltfAccessors:
             else:
                 from urllib.parse import unquote
 
-                folder = self.path.parent.resolve()
-                other = (folder / unquote(uri)).resolve()
-                if folder not in other.parents:
-                    raise _error(self.path, f"glTF buffer {uri!r} lies outside the file's folder; it is not read.")
-                try:
-                    self.buffers[index] = other.read_bytes()
+                try:  # read_scan has checked where it lies
+                    self.buffers[index] = (self.path.parent / unquote(uri)).read_bytes()
                 except OSError as ex:
                     raise _error(self.path, f"glTF buffer {uri!r}: {ex.strerror or ex}.") from None
         return self.buffers[index]
@@ -571,6 +597,81 @@ class _GltfAccessors:
         if acc.get("normalized") and dtype.kind in "iu":
             out = np.maximum(out / np.iinfo(dtype).max, -1.0)
         return out
+
+
+# STL ----------------------------------------------------------------------------------
+
+
+def _read_stl(path, data: bytes) -> Scan:
+    """Binary STL: an 80-byte header, a triangle count, 50 bytes per triangle (normal,
+    three corners, attribute). Corners are not shared: conditioning merges them."""
+    if len(data) < 84:
+        raise _error(path, "truncated: a binary STL file has at least 84 bytes.")
+    count = int(np.frombuffer(data, "<u4", 1, 80)[0])
+    if len(data) != 84 + 50 * count:
+        raise _error(path, f"the STL header declares {count} triangles ({84 + 50 * count} bytes) but the file "
+                           f"has {len(data)} bytes: it is cut short or damaged.")
+    rows = np.frombuffer(data, np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)), ("a", "<u2")]), count, 84)
+    points = rows["v"].reshape(-1, 3).astype(np.float64)
+    return Scan(points, None, np.arange(len(points), dtype=np.int64).reshape(-1, 3))
+
+
+def _read_stl_text(path, data: bytes) -> Scan:
+    """ASCII STL: the numbers of its `vertex x y z` lines, three per facet."""
+    found = re.findall(rb"^\s*vertex\s+(\S+)\s+(\S+)\s+(\S+)", data, re.MULTILINE)
+    try:
+        points = np.array(found, dtype=np.float64).reshape(-1, 3)
+    except ValueError:
+        raise _error(path, "malformed STL 'vertex' line (three numbers expected).") from None
+    if len(points) % 3:
+        raise _error(path, f"{len(points)} STL vertices do not make whole triangles (three per facet).")
+    return Scan(points, None, np.arange(len(points), dtype=np.int64).reshape(-1, 3))
+
+
+# other files a scan names --------------------------------------------------------------
+
+
+def external_files(path) -> list[str]:
+    """The files `path` refers to that lie outside its folder, as written in it: an OBJ's
+    `mtllib` libraries and the maps those name; a glTF's buffer and image URIs (data: URIs
+    are inside the file). Blender's importers would read them, and an exporter would
+    embed a texture into the output."""
+    path = Path(path)
+    folder = path.parent.resolve()
+    kind = SUFFIXES.get(path.suffix.lower())
+    named: list[tuple[Path, str]] = []  # (the file that names it, the name as written)
+    try:
+        if kind == "OBJ":
+            for lib in _obj_words(path.read_bytes(), b"mtllib"):
+                named.append((path, lib))
+                mtl = path.parent / lib
+                if folder in mtl.resolve().parents and mtl.is_file():
+                    named += [(mtl, m) for m in _mtl_maps(mtl.read_bytes())]
+        elif kind == "GLTF":
+            doc, _ = _gltf_document(path, path.read_bytes())
+            from urllib.parse import unquote
+
+            named += [(path, unquote(item["uri"])) for key in ("buffers", "images") for item in doc.get(key, [])
+                      if isinstance(item, dict) and isinstance(item.get("uri"), str)
+                      and not item["uri"].startswith("data:")]
+    except (OSError, SliceRigError, ValueError, TypeError, AttributeError):
+        return []  # unreadable here: reading the scan itself says what is wrong
+    return [name for where, name in named if folder not in (where.parent / name).resolve().parents]
+
+
+def _obj_words(data: bytes, keyword: bytes) -> list[str]:
+    """The file names after `keyword` on the lines that start with it (spaces split names,
+    as OBJ writers do)."""
+    lines = re.findall(rb"^[ \t]*" + keyword + rb"[ \t]+([^\r\n#]+)", data, re.MULTILINE)
+    return [w.decode("utf-8", "replace") for line in lines for w in line.split()]
+
+
+def _mtl_maps(data: bytes) -> list[str]:
+    """The image files an MTL library names (map_Kd, bump, disp, refl, ...): the last word
+    of each such line, after its options."""
+    lines = re.findall(rb"^[ \t]*(?:map_\w+|bump|disp|decal|refl|norm)[ \t]+([^\r\n#]+)", data,
+                       re.MULTILINE | re.IGNORECASE)
+    return [line.split()[-1].decode("utf-8", "replace") for line in lines if line.split()]
 
 
 # XYZ ----------------------------------------------------------------------------------
@@ -615,13 +716,44 @@ def write_ply(path, points, normals=None, binary: bool = True, big_endian: bool 
     header += [f"property double {n}" for n in names]
     header.append("end_header\n")
     table = np.hstack(columns)
+    body = io.BytesIO()
+    body.write("\n".join(header).encode("ascii"))
+    if binary:
+        body.write(table.astype(">f8" if big_endian else "<f8").tobytes())
+    else:
+        np.savetxt(body, table, fmt="%.17g")
+    write_atomic(path, body.getvalue())
+
+
+def check_output(path, suffix: str) -> None:
+    """Refuse, before any work, an output that cannot be written or that is not a
+    `suffix` file (so a scan given twice, `skeleton a.ply a.ply`, is never overwritten)."""
+    path = Path(path)
+    if path.suffix.lower() != suffix:
+        raise SliceRigError(f"The output {path} would not be a {suffix} file: name it *{suffix} "
+                            f"(this also keeps a scan from being overwritten).")
+    folder = path.parent
+    if not folder.is_dir():
+        raise SliceRigError(f"Cannot write {path}: the folder {folder} does not exist.")
+    if path.is_dir():
+        raise SliceRigError(f"Cannot write {path}: it is a folder.")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise SliceRigError(f"Cannot write {path}: the folder {folder} is not writable.")
+
+
+def write_atomic(path, data: bytes) -> None:
+    """`data` to `path` through a temporary file beside it and a rename: `path` is never
+    left half-written (a full disk, Ctrl-C), and a reader sees the old or the new file."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
-        with open(path, "wb") as f:
-            f.write("\n".join(header).encode("ascii"))
-            if binary:
-                f.write(table.astype(">f8" if big_endian else "<f8").tobytes())
-            else:
-                np.savetxt(f, table, fmt="%.17g")
+        try:
+            with open(tmp, "wb") as f:
+                f.write(data)
+            os.replace(tmp, path)
+        finally:
+            if tmp.exists():
+                tmp.unlink()
     except OSError as ex:
         raise SliceRigError(f"Cannot write {path}: {ex.strerror or ex}.") from None
 
@@ -640,7 +772,4 @@ def write_skeleton_json(path, skeleton) -> None:
     tail = f',\n  "meta": {json.dumps(meta)}' if meta else ""
     text = (f'{{\n  "nodes": [\n    {rows(nodes)}\n  ],\n  "edges": [\n    {rows(edges)}\n  ],\n'
             f'  "radius": {json.dumps(radius.tolist())}{tail}\n}}\n')
-    try:
-        Path(path).write_text(text, encoding="utf-8")
-    except OSError as ex:
-        raise SliceRigError(f"Cannot write {path}: {ex.strerror or ex}.") from None
+    write_atomic(path, text.encode("utf-8"))

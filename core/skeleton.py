@@ -19,6 +19,9 @@ from .thin import ThinParts, follow_thin, uncovered
 
 MIN_POINTS = 200
 MIN_COVERAGE = 0.5  # a skeleton that reaches less of the scan's points is a failure, not a result
+# a skeleton shorter than this many of its widest radii has nothing to bend: the shape is a
+# blob or a box (a cube: 2.6; the least elongated real scan, the elephant: 8.8)
+MIN_ELONGATION = 4.0
 
 Progress = Callable[[float, str], None]
 
@@ -158,6 +161,11 @@ def extract_skeleton(points: np.ndarray, normals: np.ndarray | None = None,
                             "the scan is not made of tube-like parts at any scale its points resolve (a blob, a "
                             "sheet, or far too noisy). Check the object, or clean the scan and try again.")
 
+    length = float(np.linalg.norm(tree.nodes[tree.edges[:, 0]] - tree.nodes[tree.edges[:, 1]], axis=1).sum())
+    if length < MIN_ELONGATION * float(tree.radius.max()):
+        raise SliceRigError(f"The skeleton is only {length / float(tree.radius.max()):.1f} times as long as the "
+                            "scan's widest radius: the shape is a blob or a box, not made of tube-like parts, and "
+                            "a rig would have nothing to bend. Check the object (a body, limb, plant or pipe).")
     # every slice belongs to the nearest node of the final tree
     cell = max(float(np.median(tree.radius)), base.spacing)
     slice_node = Grid(tree.nodes, cell).knn(slices.centre, 1)[0][:, 0]

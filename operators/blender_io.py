@@ -10,10 +10,17 @@ Where things live:
   with the object, and need no extra datablock; the arrays go in and out through the
   buffer protocol (no per-element Python). They are in world space together with the
   object's matrix at extraction, so a later move of the object is carried over.
-- The armature object stays at the identity with bones in world space; the scan is
-  parented to it with its world transform kept (unless the user already parented it),
-  and its Armature modifier deforms in the scan's local space, which Blender maps through
-  both world matrices: any rotation or non-uniform scale of the scan deforms correctly.
+- A new armature object sits unrotated at the middle of its bones (bone coordinates are
+  float32: relative to a nearby origin they keep their precision however far the scan is
+  from the world origin) and, when the scan has a parent of the user's, under that same
+  parent, so moving the parent moves scan and rig together. A scan without a parent is
+  parented to the armature with its world transform kept. The Armature modifier deforms
+  in the scan's local space, which Blender maps through both world matrices: any rotation
+  or non-uniform scale of the scan deforms correctly.
+- The stored skeleton remembers a fingerprint of the points it was made from: Build and
+  Bind refuse a skeleton whose points were edited since (same count, moved vertices).
+- Vertex groups live in the mesh, so a mesh shared by several objects (linked duplicates)
+  is refused for binding: its weights would be every object's.
 """
 
 from __future__ import annotations
@@ -22,7 +29,7 @@ from dataclasses import dataclass
 
 import bpy
 import numpy as np
-from mathutils import Vector
+from mathutils import Matrix, Vector
 
 from ..core.bones import Bones
 from ..core.errors import SliceRigError
@@ -59,15 +66,51 @@ def why_not_bindable(obj) -> str | None:
     if obj.type == "POINTCLOUD":
         return (f"'{obj.name}' is a Point Cloud, which cannot hold vertex groups or an Armature modifier "
                 "in Blender: convert it first (Object > Convert > Mesh), then bind")
-    return None
+    return why_shared(obj)
+
+
+def why_shared(obj) -> str | None:
+    """Why the weights of `obj` cannot be written or removed on their own: its mesh is
+    shared with other objects (linked duplicates, Alt+D), and vertex groups live in the mesh."""
+    if obj.type != "MESH":
+        return None
+    others = [o.name for o in bpy.data.objects if o.data == obj.data and o != obj]
+    if not others:
+        return None
+    named = ", ".join(f"'{n}'" for n in sorted(others)[:3]) + (" ..." if len(others) > 3 else "")
+    return (f"'{obj.name}' shares its mesh '{obj.data.name}' with {named} (linked duplicates): vertex groups live "
+            "in the mesh, so its weights would be theirs too. Make it single-user first (Object > Relations > "
+            "Make Single User > Object & Data), then run again")
 
 
 def source_of(obj):
-    """The scan an object belongs to: itself, or the source of our armature / preview."""
+    """The scan an object belongs to: itself, or the source of our armature / preview
+    (an orphan stands for itself)."""
     state = obj.slice_rig
-    if state.role in {"ARMATURE", "SKELETON"} and state.source is not None:
+    if state.role in {"ARMATURE", "SKELETON"} and not is_orphan(obj):
         return state.source
     return obj
+
+
+def is_orphan(obj) -> bool:
+    """Our armature or skeleton preview whose scan is gone (deleted, or in no scene)."""
+    state = obj.slice_rig
+    return state.role in {"ARMATURE", "SKELETON"} and (state.source is None or not state.source.users_scene)
+
+
+def remove_orphan(obj) -> None:
+    """Delete an orphaned armature or preview (and its data, once nothing else uses it)."""
+    src = obj.slice_rig.source
+    if src is not None:
+        if src.slice_rig.armature == obj:
+            src.slice_rig.armature = None
+        if src.slice_rig.skeleton == obj:
+            src.slice_rig.skeleton = None
+    data = obj.data
+    store = bpy.data.armatures if obj.type == "ARMATURE" else bpy.data.meshes
+    bpy.data.objects.remove(obj)
+    if data is not None and data.users == 0:
+        store.remove(data)
 
 
 def world_matrix(obj) -> np.ndarray:
@@ -96,6 +139,20 @@ def read_points(obj) -> np.ndarray:
     else:
         data.attributes["position"].data.foreach_get("vector", co)
     return _apply(world_matrix(obj), co.reshape(n, 3).astype(np.float64))
+
+
+def fingerprint(obj) -> str:
+    """A checksum of the object's own point coordinates (not its transform): equal when no
+    vertex moved, different after any edit."""
+    import zlib
+
+    n = point_count(obj)
+    co = np.empty(n * 3, dtype=np.float32)
+    if obj.type == "MESH":
+        obj.data.vertices.foreach_get("co", co)
+    else:
+        obj.data.attributes["position"].data.foreach_get("vector", co)
+    return f"{n}:{zlib.crc32(co.tobytes()):08x}"
 
 
 def read_faces(obj) -> np.ndarray | None:
@@ -141,6 +198,7 @@ def store_skeleton(obj, skeleton) -> None:
         raise SliceRigError(f"'{obj.name}': too many slice memberships to store ({int(skeleton.point_ptr[-1])}); "
                             "raise Seed Spacing or lower Plane Points")
     group = obj.slice_rig
+    group["fingerprint"] = fingerprint(obj)
     group["matrix"] = world_matrix(obj).ravel()
     group["nodes"] = np.ascontiguousarray(skeleton.nodes, dtype=np.float64).ravel()
     group["edges"] = np.ascontiguousarray(skeleton.edges, dtype=np.int32).ravel()
@@ -179,15 +237,21 @@ def load_skeleton(obj) -> Stored:
 
 
 def check_unchanged(obj, stored: Stored) -> None:
+    """The stored slices still describe the object's points (skeletons stored before
+    fingerprints existed are checked by their point count only)."""
     n = point_count(obj)
     if n != stored.n_points:
         raise SliceRigError(f"'{obj.name}' has {n} points now but had {stored.n_points} when its skeleton "
                             "was extracted: run Extract Skeleton again")
+    then = obj.slice_rig.get("fingerprint")
+    if then is not None and then != fingerprint(obj):
+        raise SliceRigError(f"'{obj.name}' was edited since its skeleton was extracted (its points moved): "
+                            "run Extract Skeleton again")
 
 
 def clear_skeleton(obj) -> None:
     group = obj.slice_rig
-    for key in _STORED:
+    for key in (*_STORED, "fingerprint"):
         if key in group:
             del group[key]
 
@@ -317,6 +381,13 @@ def build_armature(context, obj, bones: Bones):
         arm.slice_rig.source = obj
         _link_visible(context, arm, obj)
         obj.slice_rig.armature = arm
+        ends = np.concatenate([np.asarray(bones.head), np.asarray(bones.tail)])
+        middle = 0.5 * (ends.min(axis=0) + ends.max(axis=0))
+        if obj.parent is not None:  # the user's parent: the rig moves with it, like the scan
+            arm.parent, arm.parent_type = obj.parent, obj.parent_type
+            if obj.parent_type == "BONE":
+                arm.parent_bone = obj.parent_bone
+        arm.matrix_world = Matrix.Translation(Vector(middle))
     to_arm = np.linalg.inv(world_matrix(arm))
     head, tail = _apply(to_arm, np.asarray(bones.head)), _apply(to_arm, np.asarray(bones.tail))
     z_axis = np.asarray(bones.z_axis) @ to_arm[:3, :3].T

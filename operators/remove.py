@@ -1,6 +1,7 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 import bpy
 
+from . import blender_io as io
 from . import steps
 
 
@@ -18,6 +19,8 @@ class OBJECT_OT_slice_rig_remove(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
+        if context.mode == "OBJECT" and any(io.is_orphan(o) for o in context.selected_objects or ()):
+            return True  # an armature or preview left behind by a deleted scan
         return steps.poll(cls, context, _has_rig, "Nothing to remove: the selection has no Slice Rig data")
 
     def execute(self, context):

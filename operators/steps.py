@@ -185,6 +185,7 @@ class _Scan:
     points: np.ndarray
     faces: np.ndarray | None
     matrix: np.ndarray
+    fingerprint: str
     out: Outcome
     skeleton: object = None
     bones: Bones | None = None
@@ -211,7 +212,7 @@ class Job:
         self.scans = []
         for obj in objs:
             self.scans.append(_Scan(obj, obj.name, io.read_points(obj), io.read_faces(obj), io.world_matrix(obj),
-                                    Outcome(obj.name)))
+                                    io.fingerprint(obj), Outcome(obj.name)))
         self.fraction = 0.0
 
     @property
@@ -259,7 +260,8 @@ class Job:
             if obj.mode != "OBJECT":
                 raise SliceRigError(f"'{obj.name}' is in {obj.mode.replace('_', ' ').title()} Mode now: "
                                     "switch back to Object Mode and run again; nothing was changed")
-            if io.point_count(obj) != len(scan.points) or not np.allclose(io.world_matrix(obj), scan.matrix):
+            if (io.point_count(obj) != len(scan.points) or not np.allclose(io.world_matrix(obj), scan.matrix)
+                    or io.fingerprint(obj) != scan.fingerprint):
                 raise SliceRigError(f"'{obj.name}' was edited or moved while Slice Rig worked: "
                                     "run again; nothing was changed")
 
@@ -301,6 +303,7 @@ def build(context, objs, settings, progress: Progress):
     for i, obj in enumerate(objs):
         out = Outcome(obj.name, points=io.point_count(obj))
         stored = io.load_skeleton(obj)
+        io.check_unchanged(obj, stored)
         bones = _bones(obj.name, stored.nodes, stored.edges, stored.radius, settings.bone_length)
         out.nodes, out.junctions, out.bones = len(stored.nodes), _junctions(stored.edges, len(stored.nodes)), len(bones.names)
         computed.append((obj, bones, out))
@@ -350,9 +353,18 @@ def bind(context, objs, progress: Progress, rebind: bool = False):
 
 
 def remove(context, objs):
-    """Everything Slice Rig made for each object; returns (outcomes, warnings)."""
-    objs, warnings = _usable(objs)
+    """Everything Slice Rig made for each object, and any orphaned armature or preview
+    selected (its scan deleted); returns (outcomes, warnings)."""
+    orphans = [o for o in objs if io.is_orphan(o)]
     outs = []
+    for obj in orphans:
+        name, kind = obj.name, "armature" if obj.type == "ARMATURE" else "skeleton preview"
+        io.remove_orphan(obj)
+        outs.append(Outcome(name, note=f"removed this orphaned {kind} (its scan is gone)"))
+    objs = [o for o in objs if o not in orphans]
+    if not objs:
+        return outs, []
+    objs, warnings = _usable(objs, lambda o: io.why_shared(o) if o.type == "MESH" and o.slice_rig.groups else None)
     for obj in objs:
         arm = io.our_armature(obj)
         made = [f"armature '{arm.name}' ({len(arm.data.bones)} bones)"] if arm else []

@@ -1,7 +1,7 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""Headless batch: rig many scans, one after the other or in parallel worker processes.
+"""Headless batch: rig many scans, each in a worker process, one or several at a time.
 
-    python -m slice_rig rig INPUT... --out DIR [--jobs N] [--animate]         (the bpy module)
+    python -m slice_rig rig INPUT... --out DIR [--jobs N] [--animate] [--allow-external]   (the bpy module)
     blender -b --factory-startup --python <slice_rig>/pipeline/batch.py -- INPUT... --out DIR [...]
 
 INPUT are scan files or folders (a folder stands for every .ply .obj .stl .glb .gltf .off
@@ -13,13 +13,21 @@ gets the demo's 24-frame cycle (legs swing, tail wags), which the .glb, the .abc
 .blend carry. One line per file on stdout as it finishes (`[2/4] wolf.obj: 24 bones, 3257
 points, 5.1 s` or `FAILED wolf.obj: reason`); whatever Blender prints goes to stderr.
 
---jobs N (default: the number of CPUs) rigs N files at once in worker processes: each is
-a new interpreter running this file (`python batch.py --worker`, or the Blender binary
-with `--python batch.py -- --worker` when the batch itself runs in Blender), takes one
-file at a time on stdin and answers with one result line. With the bpy module, --jobs 1
-(or a single file) rigs in this process; inside a Blender binary every file goes to a
-worker started with --factory-startup, so the user's add-ons and settings stay out of it.
-Exit status 0 when every file was rigged, 1 when any failed.
+Every file is rigged in a worker process (a new interpreter running this file: `python
+batch.py --worker`, or the Blender binary with `--python batch.py -- --worker
+--factory-startup` inside Blender), so one file's crash, even a segfault in Blender, fails
+that file only; --jobs N (default: the number of CPUs) runs N workers at once.
+
+What is written is always whole: a worker writes a file's outputs into a hidden folder
+in DIR, and only when all four exist are they moved into place (a failing file's old
+outputs from an earlier run are removed, so DIR never mixes runs). Before any work:
+options are checked, DIR must not be a folder the scans are in (the outputs would
+overwrite them), and each scan is read by Slice Rig's own reader before Blender's
+importer sees it (a damaged header, NaN coordinates, a pipe, and files the scan names
+outside its folder, unless --allow-external, are refused by name). Ctrl-C or SIGTERM
+stops the whole batch at once: the workers are killed, nothing half-written is left,
+exit status 130. Exit status 0 when every file was rigged, 1 when any failed, 2 for bad
+options.
 """
 
 from __future__ import annotations
@@ -44,8 +52,11 @@ if __name__ == "__main__" and not __package__:
 import json
 import os
 import queue
+import shutil
+import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from contextlib import contextmanager
@@ -117,9 +128,12 @@ def _stdout_to_stderr():
         os.close(saved)
 
 
-def rig_file(path: str, out: str, animate: bool = False) -> Result:
-    """Rig one scan in an empty factory scene and write <stem>.blend/.glb/.abc/.json to
-    `out`. Never raises for a bad scan: the reason is in Result.error."""
+OUTPUTS = (".json", ".glb", ".abc", ".blend")  # one file's set, in the order it is moved into place
+
+
+def rig_file(path: str, out: str, animate: bool = False, external: bool = False) -> Result:
+    """Rig one scan in an empty factory scene and write <stem>.json/.glb/.abc/.blend to
+    the folder `out`. Never raises for a bad scan: the reason is in Result.error."""
     import bpy
 
     from ..core.pointio import write_skeleton_json
@@ -133,7 +147,7 @@ def rig_file(path: str, out: str, animate: bool = False) -> Result:
         with _stdout_to_stderr(), addon_session(bpy):
             from ..operators import blender_io
 
-            obj = load_scan(bpy, path, 0)
+            obj = load_scan(bpy, path, 0, external=external)
             arm = auto_rig(bpy, obj)
             if animate:
                 walk_cycle(bpy, obj, arm)
@@ -169,36 +183,44 @@ def _worker_command() -> list[str]:
 
 
 def _serve() -> int:
-    """A worker: one JSON task per stdin line ({"path", "out", "animate"}), one RESULT line back."""
+    """A worker: one JSON task per stdin line ({"path", "out", "animate", "external"}), one
+    RESULT line back."""
     for line in sys.stdin:
         task = json.loads(line)
-        result = rig_file(task["path"], task["out"], task["animate"])
+        result = rig_file(task["path"], task["out"], task["animate"], task["external"])
         sys.stdout.write(RESULT + json.dumps(asdict(result)) + "\n")
         sys.stdout.flush()
     return 0
 
 
 class _Worker:
-    """One worker process, started on first use; `rig()` returns None if it died."""
+    """One worker process, started on first use; `rig()` returns None if it died. It runs
+    in its own session, so a Ctrl-C in the terminal reaches the batch only, which then
+    kills it (no worker reports a file as failed because the user interrupted)."""
 
     def __init__(self):
         self.proc: subprocess.Popen | None = None
         self.died: int | None = None  # exit status of the last process that ended
 
-    def rig(self, path: Path, out_dir: Path, animate: bool) -> Result | None:
+    def rig(self, task: dict) -> Result | None:
         if self.proc is None:
             self.proc = subprocess.Popen(_worker_command(), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                         text=True, bufsize=1)
+                                         text=True, bufsize=1, start_new_session=True)
         try:
-            self.proc.stdin.write(json.dumps({"path": str(path), "out": str(out_dir), "animate": animate}) + "\n")
+            self.proc.stdin.write(json.dumps(task) + "\n")
             self.proc.stdin.flush()
             for line in self.proc.stdout:
                 if line.startswith(RESULT):
                     return Result(**json.loads(line[len(RESULT):]))
-        except (BrokenPipeError, OSError):
+        except (BrokenPipeError, OSError, ValueError):
             pass
         self.close()
         return None
+
+    def kill(self) -> None:
+        proc = self.proc
+        if proc is not None and proc.poll() is None:
+            proc.kill()
 
     def close(self) -> None:
         if self.proc is not None:
@@ -210,31 +232,84 @@ class _Worker:
             self.proc = None
 
 
-def _run_in_workers(todo: list[Path], out_dir: Path, workers: int, animate: bool, report) -> None:
-    tasks: queue.Queue[Path] = queue.Queue()
-    for p in todo:
-        tasks.put(p)
-    lock = threading.Lock()
+class _Batch:
+    """The files of one run, their hidden staging folders in DIR and the workers."""
 
-    def drive() -> None:
+    def __init__(self, todo: list[Path], out_dir: Path, animate: bool, external: bool, report):
+        self.todo, self.out_dir, self.report = todo, out_dir, report
+        self.animate, self.external = animate, external
+        self.tasks: queue.Queue[Path] = queue.Queue()
+        for p in todo:
+            self.tasks.put(p)
+        self.lock = threading.Lock()  # held while a file's set is moved into place or reported
+        self.stopping = threading.Event()
+        self.workers: list[_Worker] = []
+        self.stages: set[Path] = set()
+
+    def _stage(self, p: Path) -> Path:
+        with self.lock:
+            stage = Path(tempfile.mkdtemp(prefix=f".slice_rig-{p.stem}.", suffix=".tmp", dir=self.out_dir))
+            self.stages.add(stage)
+        return stage
+
+    def _finish(self, p: Path, stage: Path, result: Result) -> None:
+        with self.lock:
+            if self.stopping.is_set():
+                return  # interrupted: the stage goes, nothing of this file is published
+            if result.error is None:
+                missing = [ext for ext in OUTPUTS if not (stage / f"{p.stem}{ext}").is_file()]
+                if missing:
+                    result.error = f"the worker wrote no {', '.join(missing)} file"
+            for ext in OUTPUTS:
+                target = self.out_dir / f"{p.stem}{ext}"
+                if result.error is None:
+                    os.replace(stage / target.name, target)
+                elif target.is_file():
+                    target.unlink()  # an earlier run's output of a file that failed now
+            shutil.rmtree(stage, ignore_errors=True)
+            self.stages.discard(stage)
+            self.report(result)
+
+    def _drive(self) -> None:
         worker = _Worker()
-        while True:
+        with self.lock:
+            self.workers.append(worker)
+        while not self.stopping.is_set():
             try:
-                p = tasks.get_nowait()
+                p = self.tasks.get_nowait()
             except queue.Empty:
                 break
-            result = worker.rig(p, out_dir, animate)
+            stage = self._stage(p)
+            result = worker.rig({"path": str(p), "out": str(stage), "animate": self.animate,
+                                 "external": self.external})
             if result is None:  # crashed or killed (out of memory): this file fails, a new worker takes the next
                 result = Result(str(p), error=f"worker process failed (exit status {worker.died})")
-            with lock:
-                report(result)
+            self._finish(p, stage, result)
         worker.close()
 
-    threads = [threading.Thread(target=drive, daemon=True) for _ in range(workers)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
+    def run(self, workers: int) -> None:
+        threads = [threading.Thread(target=self._drive, daemon=True) for _ in range(workers)]
+        for t in threads:
+            t.start()
+        try:
+            for t in threads:
+                while t.is_alive():
+                    t.join(0.2)
+        except KeyboardInterrupt:
+            self.stop()
+            raise
+
+    def stop(self) -> None:
+        """Kill the workers and remove every unfinished file's staging folder."""
+        with self.lock:
+            self.stopping.set()
+            workers = list(self.workers)
+        for w in workers:
+            w.kill()
+        with self.lock:
+            for stage in self.stages:
+                shutil.rmtree(stage, ignore_errors=True)
+            self.stages.clear()
 
 
 def _duplicate_stems(files: list[Path]) -> dict[Path, str]:
@@ -249,17 +324,47 @@ def _duplicate_stems(files: list[Path]) -> dict[Path, str]:
     return clash
 
 
-def run(inputs, out, jobs: int | None = None, animate: bool = False, echo=print) -> int:
-    """Rig every scan of `inputs` into the folder `out`; 0 if all were rigged, else 1."""
+def _check_out(files: list[Path], out_dir: Path) -> None:
+    """The output folder must be creatable, writable and apart from the scans."""
+    for p in files:
+        if p.parent.resolve() == out_dir:
+            raise SliceRigError(f"The output folder {out_dir} holds the input {p.name}: the outputs "
+                                f"({', '.join(p.stem + ext for ext in OUTPUTS)}) would overwrite the files beside "
+                                "it. Choose another --out folder.")
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as ex:
+        raise SliceRigError(f"Cannot create the output folder {out_dir}: {ex.strerror or ex}") from None
+    if not os.access(out_dir, os.W_OK | os.X_OK):
+        raise SliceRigError(f"The output folder {out_dir} is not writable.")
+
+
+@contextmanager
+def _sigterm_interrupts():
+    """SIGTERM stops the batch the way Ctrl-C does (main thread only: signals are theirs)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+def run(inputs, out, jobs: int | None = None, animate: bool = False, external: bool = False, echo=print) -> int:
+    """Rig every scan of `inputs` into the folder `out`; 0 if all were rigged, else 1.
+    KeyboardInterrupt (Ctrl-C, SIGTERM) propagates once the workers are gone."""
     jobs = (os.cpu_count() or 1) if jobs is None else jobs
     if jobs < 1:
         raise SliceRigError("--jobs needs a number >= 1")
     files = collect(inputs)
     out_dir = Path(out).resolve()
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as ex:
-        raise SliceRigError(f"Cannot create the output folder {out_dir}: {ex.strerror or ex}") from None
+    _check_out(files, out_dir)
 
     total, done, failed = len(files), 0, 0
 
@@ -273,13 +378,9 @@ def run(inputs, out, jobs: int | None = None, animate: bool = False, echo=print)
     todo = [p for p in files if p not in clash]
     for p, why in clash.items():
         report(Result(str(p), error=why))
-
-    workers = min(jobs, len(todo))
-    if workers <= 1 and not _in_blender_binary():
-        for p in todo:
-            report(rig_file(str(p), str(out_dir), animate))
-    elif todo:
-        _run_in_workers(todo, out_dir, max(workers, 1), animate, report)
+    if todo:
+        with _sigterm_interrupts():
+            _Batch(todo, out_dir, animate, external, report).run(min(jobs, len(todo)))
     return 1 if failed else 0
 
 
@@ -292,6 +393,9 @@ def add_arguments(parser) -> None:
                         help="files rigged at once in worker processes (default: the number of CPUs)")
     parser.add_argument("--animate", action="store_true",
                         help="give every rig the demo's 24-frame cycle (legs swing, tail wags)")
+    parser.add_argument("--allow-external", action="store_true",
+                        help="let a scan read files it names outside its own folder (OBJ materials, glTF "
+                             "buffers and textures; refused by default)")
 
 
 def script_main(argv: list[str]) -> int:
@@ -305,7 +409,10 @@ def script_main(argv: list[str]) -> int:
     add_arguments(parser)
     args = parser.parse_args(argv)
     try:
-        return run(args.inputs, args.out, jobs=args.jobs, animate=args.animate)
+        return run(args.inputs, args.out, jobs=args.jobs, animate=args.animate, external=args.allow_external)
     except SliceRigError as ex:
         print(f"error: {ex}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("error: interrupted; only complete output sets were kept", file=sys.stderr)
+        return 130

@@ -80,25 +80,27 @@ def link_cloud(bpy, name: str, points: np.ndarray, faces: np.ndarray | None = No
     return obj
 
 
-def load_scan(bpy, path: str | None, n_points: int):
-    """The scan as one mesh object in an empty scene."""
+def load_scan(bpy, path: str | None, n_points: int, external: bool = False):
+    """The scan as one mesh object in an empty scene. Every file is read by Slice Rig's
+    own reader first, even one Blender's importer then loads (for its UVs, materials and
+    normals): a damaged file, NaN coordinates (which the importers would turn into the
+    origin), a pipe or a file named outside the scan's folder is refused before Blender
+    sees it."""
     if path is None:
         from ..core.samples import quadruped_cloud
 
         return link_cloud(bpy, "quadruped", quadruped_cloud(n_points).points)
-    p = Path(path)
-    if not p.is_file():
-        raise SliceRigError(f"No such scan file: {p}")
-    ext = p.suffix.lower()
-    if ext in POINT_FILES:
-        from ..core.pointio import read_scan
+    from ..core.pointio import read_scan
 
-        scan = read_scan(p)
-        return link_cloud(bpy, p.stem, scan.points, scan.faces)
-    kind = IMPORTERS.get(ext)
-    if kind is None:
+    p = Path(path)
+    ext = p.suffix.lower()
+    if ext not in IMPORTERS and ext not in POINT_FILES:
         known = ", ".join(sorted(set(IMPORTERS) | POINT_FILES))
         raise SliceRigError(f"Cannot read {p.name}: use one of {known}")
+    scan = read_scan(p, external=external)
+    if ext in POINT_FILES:
+        return link_cloud(bpy, p.stem, scan.points, scan.faces)
+    kind = IMPORTERS[ext]
     importer = {
         "ply": bpy.ops.wm.ply_import, "obj": bpy.ops.wm.obj_import,
         "stl": bpy.ops.wm.stl_import, "gltf": bpy.ops.import_scene.gltf,

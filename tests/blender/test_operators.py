@@ -151,7 +151,7 @@ def test_a_coarse_mesh_rigs_through_its_faces(addon, capfd):
     assert arm is not None and len(arm.data.bones) >= 2
     np.testing.assert_allclose(vertex_weights(obj), 1.0, atol=2e-3)  # groups store weights coarsely
     # the bones run along the tube's axis (z), not across it
-    heads = np.array([b.head_local for b in arm.data.bones]) @ np.array(arm.matrix_world)[:3, :3].T
+    heads = np.array([arm.matrix_world @ b.head_local for b in arm.data.bones])
     assert np.max(np.hypot(heads[:, 0], heads[:, 1])) < 0.03
 
 
@@ -173,12 +173,13 @@ def test_step_by_step_on_a_vertex_only_cloud(addon, capfd):
     assert bpy.ops.object.slice_rig_build() == {"FINISHED"}
     arm = obj.slice_rig.armature
     assert arm.type == "ARMATURE" and arm.slice_rig.source == obj
-    assert tuple(arm.matrix_world.translation) == (0, 0, 0)
     n_bones = len(arm.data.bones)
     assert n_bones >= 3
     roots = [b for b in arm.data.bones if b.parent is None]
     assert len(roots) == 1, "one tree, one root bone"
-    heads = np.array([b.head_local for b in arm.data.bones])
+    heads = np.array([arm.matrix_world @ b.head_local for b in arm.data.bones])
+    middle = 0.5 * (heads.min(axis=0) + heads.max(axis=0))
+    assert np.linalg.norm(np.array(arm.matrix_world.translation) - middle) < 0.5, "the rig's origin is by its bones"
     lo, hi = obj.bound_box[0], obj.bound_box[6]
     assert np.all(heads > np.array(lo) - 0.05) and np.all(heads < np.array(hi) + 0.05), "bones inside the scan"
     assert len(obj.vertex_groups) == 0, "Build does not bind"

@@ -152,7 +152,7 @@ def skeleton_radius(obj, at: np.ndarray) -> np.ndarray:
 @pytest.mark.parametrize("rig", ["tube", "oval"], indirect=True)
 def test_at_rest_the_rig_leaves_every_point_in_place(rig):
     obj, arm = rig
-    assert obj.parent == arm and tuple(arm.matrix_world.translation) == (0, 0, 0)
+    assert obj.parent == arm
     rest = world_vertices(obj)
     assert np.abs(world_vertices(obj, evaluated=True) - rest).max() < 1e-5
 

@@ -386,5 +386,5 @@ def test_glb_triangles_in_world_space(tmp_path):
     (tmp_path / "data.bin").write_bytes(blob)
     doc["buffers"] = [{"byteLength": len(blob), "uri": "../data.bin"}]
     (outside / "tri.gltf").write_text(json.dumps(doc))
-    with pytest.raises(SliceRigError, match="outside the file's folder"):
+    with pytest.raises(SliceRigError, match="refers to '../data.bin' outside its own folder"):
         read_scan(outside / "tri.gltf")
