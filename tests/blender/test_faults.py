@@ -1,0 +1,243 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Faults and bad inputs against the operators and `python -m slice_rig rig`, as the most
+demanding user meets them: linked duplicates, parented and far-away scans, skeletons gone
+stale, orphaned rigs; batches into the scans' own folder, re-runs, crashes and Ctrl-C.
+Each asserts the outcome a user sees and that nothing of theirs changed."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import bpy
+import numpy as np
+import pytest
+from mathutils import Vector
+
+from slice_rig.core.pointio import write_ply
+from slice_rig.core.samples import make_sample
+from test_operators import addon, sample_object, select_only, snapshot, world_vertices  # noqa: F401
+
+OUTPUTS = (".abc", ".blend", ".glb", ".json")
+
+
+# ------------------------------------------------------------------------- operators
+
+
+def test_linked_duplicates_are_refused_with_how_to_fix_and_nothing_changes(addon):
+    obj = sample_object("tube", 2000)
+    twin = obj.copy()  # Alt+D: a second object on the same mesh
+    bpy.context.scene.collection.objects.link(twin)
+    select_only(obj)
+    before = snapshot()
+    with pytest.raises(RuntimeError, match="shares its mesh .* Make Single User"):
+        bpy.ops.object.slice_rig_auto()
+    assert snapshot() == before
+    twin.data = twin.data.copy()  # made single-user: now it rigs, and only this object gets weights
+    assert bpy.ops.object.slice_rig_auto() == {"FINISHED"}
+    assert len(obj.vertex_groups) > 0 and len(twin.vertex_groups) == 0
+
+
+def test_the_rig_follows_the_scans_own_parent(addon):
+    obj = sample_object("tube", 2000)
+    holder = bpy.data.objects.new("holder", None)
+    bpy.context.scene.collection.objects.link(holder)
+    obj.parent = holder
+    select_only(obj)
+    assert bpy.ops.object.slice_rig_auto() == {"FINISHED"}
+    arm = obj.slice_rig.armature
+    assert obj.parent == holder and arm.parent == holder
+    rest = world_vertices(obj)
+    holder.location = (2.0, -1.0, 0.5)
+    bpy.context.view_layer.update()
+    moved = world_vertices(obj, evaluated=True)
+    # moving the parent carries scan and rig along together: no deformation, a plain shift
+    assert np.abs(moved - rest - np.array([2.0, -1.0, 0.5])).max() < 1e-4
+
+
+def test_a_scan_far_from_the_origin_keeps_its_bones(addon):
+    near = sample_object("y_branch", 3000, "near")
+    select_only(near)
+    assert bpy.ops.object.slice_rig_auto() == {"FINISHED"}
+    far = sample_object("y_branch", 3000, "far")
+    far.location = (1e7, 0.0, 0.0)
+    select_only(far)
+    assert bpy.ops.object.slice_rig_auto() == {"FINISHED"}
+    near_arm, far_arm = near.slice_rig.armature, far.slice_rig.armature
+    assert len(far_arm.data.bones) == len(near_arm.data.bones)
+    lengths = sorted(b.length for b in far_arm.data.bones)
+    np.testing.assert_allclose(lengths, sorted(b.length for b in near_arm.data.bones), rtol=0.02)
+    # and at rest the far scan stays where it is (float32 bone matrices near their own origin)
+    assert np.abs(world_vertices(far, evaluated=True) - world_vertices(far)).max() < 1e-2
+
+
+def test_a_skeleton_gone_stale_after_editing_vertices_is_refused(addon):
+    obj = sample_object("tube", 2000)
+    select_only(obj)
+    assert bpy.ops.object.slice_rig_extract() == {"FINISHED"}
+    obj.data.vertices[5].co += Vector((0.0, 0.0, 0.3))  # an edit that keeps the vertex count
+    before = snapshot()
+    with pytest.raises(RuntimeError, match="was edited since its skeleton was extracted"):
+        bpy.ops.object.slice_rig_build()
+    assert snapshot() == before
+    obj.data.vertices[5].co -= Vector((0.0, 0.0, 0.3))
+    assert bpy.ops.object.slice_rig_build() == {"FINISHED"}
+    obj.data.vertices[5].co += Vector((0.0, 0.0, 0.3))
+    with pytest.raises(RuntimeError, match="was edited since its skeleton was extracted"):
+        bpy.ops.object.slice_rig_bind()
+    assert len(obj.vertex_groups) == 0
+
+
+def test_an_orphaned_armature_can_be_removed(addon):
+    obj = sample_object("tube", 2000)
+    select_only(obj)
+    assert bpy.ops.object.slice_rig_auto() == {"FINISHED"}
+    arm, preview = obj.slice_rig.armature, obj.slice_rig.skeleton
+    arm_name, preview_name = arm.name, preview.name
+    bpy.data.objects.remove(obj)  # the scan is deleted; its rig stays behind
+    bpy.context.view_layer.update()
+    select_only(bpy.data.objects[arm_name], bpy.data.objects[preview_name])
+    assert bpy.ops.object.slice_rig_remove() == {"FINISHED"}
+    assert arm_name not in bpy.data.objects and preview_name not in bpy.data.objects
+
+
+def test_the_panels_own_angle_step_limit_is_accepted(addon):
+    obj = sample_object("tube", 2000)
+    select_only(obj)
+    bpy.context.scene.slice_rig.angle_step = 0.5  # stored as float32: 0.49999999
+    assert bpy.ops.object.slice_rig_extract() == {"FINISHED"}
+
+
+# ---------------------------------------------------------------------------- the batch
+
+
+@pytest.fixture
+def scans(tmp_path):
+    folder = tmp_path / "scans"
+    folder.mkdir()
+    for shape in ("tube", "y_branch", "bent_tube"):
+        sample = make_sample(shape, "clean", 3000)
+        write_ply(folder / f"{shape}.ply", sample.points, sample.normals)
+    return folder
+
+
+def _rig(*args, timeout=240) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "slice_rig", "rig", *map(str, args)], capture_output=True,
+                          text=True, timeout=timeout, env=dict(os.environ))
+
+
+def _start(*args) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "slice_rig", "rig", *map(str, args)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=dict(os.environ))
+
+
+def _children(pid: int) -> list[int]:
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            found.append(int(stat.parent.name))
+    return found
+
+
+def _wait_for_worker(proc: subprocess.Popen, out: Path) -> list[int]:
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        workers = _children(proc.pid)
+        if workers and any(p.name.startswith(".slice_rig-") for p in out.iterdir()):
+            time.sleep(2.0)  # well into the file
+            return workers
+        time.sleep(0.1)
+    raise AssertionError("no worker started")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def _sets(out: Path) -> dict[str, list[str]]:
+    names = sorted(p.name for p in out.iterdir())
+    assert not [n for n in names if n.startswith(".") or n.endswith(".blend1")], names
+    stems = {}
+    for n in names:
+        stems.setdefault(Path(n).stem, []).append(Path(n).suffix)
+    for stem, exts in stems.items():
+        assert sorted(exts) == sorted(OUTPUTS), f"{stem}: an incomplete set {exts}"
+    return stems
+
+
+def test_an_output_folder_holding_the_scans_is_refused_before_any_work(scans):
+    before = {p.name: p.read_bytes() for p in scans.iterdir()}
+    (scans / "tube.json").write_text('{"mine": true}')  # the user's own file beside the scan
+    run = _rig(scans, "--out", scans)
+    assert run.returncode == 2 and "holds the input" in run.stderr and "Choose another --out" in run.stderr
+    assert {p.name: p.read_bytes() for p in scans.iterdir() if p.name != "tube.json"} == before
+    assert (scans / "tube.json").read_text() == '{"mine": true}'
+
+
+def test_rerunning_into_the_same_folder_leaves_one_whole_set_per_file_and_no_stale_outputs(scans, tmp_path):
+    out = tmp_path / "out"
+    assert _rig(scans / "tube.ply", scans / "y_branch.ply", "--out", out, "--jobs", 2).returncode == 0
+    assert _rig(scans / "tube.ply", "--out", out, "--jobs", 1).returncode == 0
+    assert set(_sets(out)) == {"tube", "y_branch"}, "no .blend1 backups, no temporary folders"
+    (scans / "y_branch.ply").write_bytes(b"ply\nformat ascii 1.0\nelement vertex 5\nend_header\n1 2\n")
+    run = _rig(scans / "y_branch.ply", "--out", out)
+    assert run.returncode == 1 and run.stdout.startswith("FAILED y_branch.ply: ")
+    assert set(_sets(out)) == {"tube"}, "the failing file's outputs from the earlier run are gone"
+
+
+def test_bad_scans_in_a_batch_fail_by_name_and_the_others_are_rigged(scans, tmp_path):
+    bad = make_sample("tube", "clean", 3000).points
+    bad[3] = np.nan
+    write_ply(scans / "nan.ply", bad)
+    (tmp_path / "elsewhere.mtl").write_text("newmtl m\n")
+    (scans / "outside.obj").write_text("mtllib ../elsewhere.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    out = tmp_path / "out"
+    run = _rig(scans, "--out", out, "--jobs", 2)
+    assert run.returncode == 1
+    lines = run.stdout.splitlines()
+    assert any(ln.startswith("FAILED nan.ply: ") and "NaN or infinite" in ln for ln in lines), run.stdout
+    assert any(ln.startswith("FAILED outside.obj: ") and "--allow-external" in ln for ln in lines), run.stdout
+    assert set(_sets(out)) == {"tube", "y_branch", "bent_tube"}
+
+
+def test_a_crashing_worker_fails_its_file_and_the_batch_goes_on_with_one_job(scans, tmp_path):
+    out = tmp_path / "out"
+    proc = _start(scans, "--out", out, "--jobs", 1)
+    (worker,) = _wait_for_worker(proc, out)
+    os.kill(worker, signal.SIGKILL)  # as a segfault or the out-of-memory killer would
+    stdout, stderr = proc.communicate(timeout=240)
+    assert proc.returncode == 1, stdout + stderr
+    lines = stdout.splitlines()
+    assert lines[0].startswith("FAILED bent_tube.ply: worker process failed"), stdout
+    assert len(lines) == 3 and all(ln.startswith("[") for ln in lines[1:]), stdout
+    assert set(_sets(out)) == {"tube", "y_branch"}
+
+
+@pytest.mark.parametrize("how, jobs", [(signal.SIGINT, 1), (signal.SIGTERM, 2)], ids=["ctrl-c", "sigterm"])
+def test_an_interrupted_batch_stops_at_once_and_leaves_only_whole_sets(scans, tmp_path, how, jobs):
+    out = tmp_path / "out"
+    proc = _start(scans, "--out", out, "--jobs", jobs)
+    workers = _wait_for_worker(proc, out)
+    proc.send_signal(how)
+    start = time.monotonic()
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stdout + stderr
+    assert time.monotonic() - start < 20, "the batch stops promptly"
+    assert "interrupted" in stderr
+    _sets(out)  # whole sets only, nothing temporary
+    deadline = time.monotonic() + 10
+    while any(_alive(w) for w in workers) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not any(_alive(w) for w in workers), "the workers were stopped too"
