@@ -11,7 +11,7 @@ import numpy as np
 from .condition import condition
 from .errors import Cancelled, SliceRigError
 from .graph import Tree, build_tree, minimum_spanning_forest, node_axes
-from .levels import build_levels
+from .levels import build_levels, sample_spacing
 from .neighbours import Grid, csr_rows, run_positions
 from .params import SkeletonParams
 from .slices import Slices, find_slices
@@ -22,6 +22,12 @@ MIN_COVERAGE = 0.5  # a skeleton that reaches less of the scan's points is a fai
 # a skeleton shorter than this many of its widest radii has nothing to bend: the shape is a
 # blob or a box (a cube: 2.6; the least elongated real scan, the elephant: 8.8)
 MIN_ELONGATION = 4.0
+# neighbour counts around a level-0 point, from GROWTH_SCALE to twice as many spacings,
+# grow 4-fold on a surface and 8-fold in a volume; over MAX_GROWTH the cloud is a solid
+# (uniform balls, boxes, slabs, rods of 5k-200k points: 5.9-6.9; surfaces: 2.3-5.0, the
+# noisiest real scan, Dinopet at 1% gaussian noise, 5.0 once averaged)
+GROWTH_SCALE = 8.0
+MAX_GROWTH = 5.5
 
 Progress = Callable[[float, str], None]
 
@@ -100,6 +106,31 @@ def _check_solid(p: np.ndarray) -> None:
                             "Slice Rig needs a scan of a solid, tube-like shape.")
 
 
+def _check_surface(p: np.ndarray) -> None:
+    """A cloud that fills a volume has no rings to cut (checked on level 0, where a noisy
+    shell has been averaged onto its surface while a solid stays solid)."""
+    growth = _neighbour_growth(p)
+    if growth > MAX_GROWTH:
+        raise SliceRigError(f"The points fill a volume (doubling the radius around a point takes in {growth:.1f} "
+                            "times as many points, as in a solid; a scanned surface gives about 4): Slice Rig cuts "
+                            "the surface of a shape. Use the scan's outer surface (points or a mesh) instead.")
+
+
+def _neighbour_growth(p: np.ndarray) -> float:
+    """Median ratio of the points within 2R to those within R = GROWTH_SCALE spacings of a
+    point: about 4 on a surface (area grows as R^2), 8 in a volume (R^3), 2 along a line.
+    Measured on its own random subset of at most 20k points, so the extractor's random
+    stream is not touched."""
+    rng = np.random.default_rng(0)
+    sub = p if len(p) <= 20_000 else p[rng.choice(len(p), 20_000, replace=False)]
+    probe = sub[rng.choice(len(sub), min(len(sub), 300), replace=False)]
+    near = GROWTH_SCALE * sample_spacing(sub, rng)
+    grid = Grid(sub, near)
+    inner = np.diff(grid.radius(probe, near)[0])
+    outer = np.diff(grid.radius(probe, 2.0 * near)[0])
+    return float(np.median(outer / np.maximum(inner, 1)))
+
+
 def extract_skeleton(points: np.ndarray, normals: np.ndarray | None = None,
                      params: SkeletonParams = SkeletonParams(), progress: Progress | None = None,
                      cancel: Callable[[], bool] | None = None, seed: int = 0,
@@ -129,6 +160,7 @@ def extract_skeleton(points: np.ndarray, normals: np.ndarray | None = None,
     check()
     report(0.02, "indexing points")
     levels, voxel, noisy = build_levels(cond.points, params.max_points, params.neighbours, rng)
+    _check_surface(levels[0].points)
     check()
     slices = find_slices(levels, params, report, check)
     spacing = np.array([lv.spacing for lv in levels])

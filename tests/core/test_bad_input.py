@@ -196,3 +196,12 @@ def test_skeleton_json_is_replaced_whole(tmp_path, tube):
     with pytest.raises(SliceRigError, match="Cannot write"):
         write_skeleton_json(tmp_path / "dir.json", sk)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["dir.json", "t.json"], "no temporary file left"
+
+
+def test_a_cloud_filling_a_volume_is_refused():
+    rng = np.random.default_rng(0)
+    v = rng.normal(size=(20000, 3))
+    ball = v / np.linalg.norm(v, axis=1, keepdims=True) * rng.random((20000, 1)) ** (1 / 3)
+    for solid in (rng.uniform(-1, 1, (20000, 3)), ball, rng.uniform(-1, 1, (20000, 3)) * [1, 0.1, 0.1]):
+        with pytest.raises(SliceRigError, match="The points fill a volume"):
+            extract_skeleton(solid)
