@@ -130,7 +130,9 @@ def point_count(obj) -> int:
 
 
 def read_points(obj) -> np.ndarray:
-    """World-space points (N,3) float64 of a mesh / point cloud."""
+    """World-space points (N,3) float64 of a mesh / point cloud. Refuses coordinates whose
+    float32 precision is coarser than the scan's sampling (vertices stored far from the
+    object's origin: at 1e7 a float32 steps by 1)."""
     data = obj.data
     n = point_count(obj)
     co = np.empty(n * 3, dtype=np.float32)
@@ -138,7 +140,17 @@ def read_points(obj) -> np.ndarray:
         data.vertices.foreach_get("co", co)
     else:
         data.attributes["position"].data.foreach_get("vector", co)
-    return _apply(world_matrix(obj), co.reshape(n, 3).astype(np.float64))
+    co = co.reshape(n, 3)
+    if n >= 2 and np.all(np.isfinite(co)):
+        step = float(np.spacing(np.abs(co).max()))
+        extent = float(np.ptp(co, axis=0).max())
+        if extent / np.sqrt(n) < 4.0 * step:  # a surface's spacing against the float32 step
+            raise SliceRigError(
+                f"'{obj.name}': its vertices lie up to {float(np.abs(co).max()):.3g} from the object's origin, "
+                f"where single-precision coordinates step by {step:.3g}, too coarse for a scan {extent:.3g} across: "
+                "the points have lost their shape. Re-import the scan with its coordinates shifted near the origin "
+                "(most scanners and importers offer an offset), then rig")
+    return _apply(world_matrix(obj), co.astype(np.float64))
 
 
 def fingerprint(obj) -> str:

@@ -64,10 +64,18 @@ def parse(argv) -> argparse.Namespace:
 
 def link_cloud(bpy, name: str, points: np.ndarray, faces: np.ndarray | None = None):
     """`points` as a mesh object linked to the scene: vertex-only (how a point scan
-    arrives), or with `faces` (triangles) when the file has them."""
+    arrives), or with `faces` (triangles) when the file has them. Vertices are float32:
+    when that would cost the scan precision (coordinates far from the origin for their
+    size, such as georeferenced lidar), the object is placed at the middle of the points
+    and its vertices stored relative to it, which keeps the shape exact."""
+    points = np.asarray(points, dtype=np.float64)
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    origin = np.zeros(3)
+    if np.spacing(np.float32(np.abs(points).max())) > 1e-6 * float((hi - lo).max()):
+        origin = 0.5 * (lo + hi)
     mesh = bpy.data.meshes.new(name)
     mesh.vertices.add(len(points))
-    mesh.vertices.foreach_set("co", np.asarray(points, dtype=np.float32).ravel())
+    mesh.vertices.foreach_set("co", (points - origin).astype(np.float32).ravel())
     if faces is not None and len(faces):
         mesh.loops.add(3 * len(faces))
         mesh.loops.foreach_set("vertex_index", np.asarray(faces, np.int32).ravel())
@@ -76,7 +84,9 @@ def link_cloud(bpy, name: str, points: np.ndarray, faces: np.ndarray | None = No
         mesh.polygons.foreach_set("loop_total", np.full(len(faces), 3, np.int32))
     mesh.update()
     obj = bpy.data.objects.new(name, mesh)
+    obj.location = origin
     bpy.context.scene.collection.objects.link(obj)
+    bpy.context.view_layer.update()  # matrix_world follows the location
     return obj
 
 

@@ -20,6 +20,7 @@ from mathutils import Vector
 
 from slice_rig.core.pointio import write_ply
 from slice_rig.core.samples import make_sample
+from slice_rig.pipeline import demo
 from test_operators import addon, sample_object, select_only, snapshot, world_vertices  # noqa: F401
 
 OUTPUTS = (".abc", ".blend", ".glb", ".json")
@@ -73,6 +74,26 @@ def test_a_scan_far_from_the_origin_keeps_its_bones(addon):
     np.testing.assert_allclose(lengths, sorted(b.length for b in near_arm.data.bones), rtol=0.02)
     # and at rest the far scan stays where it is (float32 bone matrices near their own origin)
     assert np.abs(world_vertices(far, evaluated=True) - world_vertices(far)).max() < 1e-2
+
+
+def test_a_far_scan_read_by_slice_rig_keeps_its_shape_and_vertices_that_lost_it_are_refused(addon):
+    points = make_sample("tube", "clean", 3000).points + np.array([1e7, 0.0, 0.0])
+    kept = demo.link_cloud(bpy, "far_scan", points)  # how the batch and the demo load a file
+    np.testing.assert_allclose(world_vertices(kept), points, rtol=0, atol=0.5)  # the origin's float32 step
+    assert np.ptp(np.asarray([v.co.x for v in kept.data.vertices])) > 0.1, "the shape survived"
+    select_only(kept)
+    assert bpy.ops.object.slice_rig_auto() == {"FINISHED"}
+    # vertices stored at x = 1e7 themselves (as an importer without an offset does)
+    mesh = bpy.data.meshes.new("far_vertices")
+    mesh.vertices.add(len(points))
+    mesh.vertices.foreach_set("co", points.astype(np.float32).ravel())
+    obj = bpy.data.objects.new("far_vertices", mesh)
+    bpy.context.scene.collection.objects.link(obj)
+    select_only(obj)
+    before = snapshot()
+    with pytest.raises(RuntimeError, match="single-precision coordinates step by 1.*lost their shape"):
+        bpy.ops.object.slice_rig_auto()
+    assert snapshot() == before
 
 
 def test_a_skeleton_gone_stale_after_editing_vertices_is_refused(addon):
