@@ -53,11 +53,13 @@ class Conditioned:
 def condition(points: np.ndarray, faces: np.ndarray | None, rng: np.random.Generator) -> Conditioned:
     """The conditioned cloud of checked, finite points (N,3) and optional triangles (F,3)."""
     lo, hi = points.min(axis=0), points.max(axis=0)
-    offset = lo + 0.5 * (hi - lo)
+    offset = 0.5 * (lo + hi)
     extent = hi - lo
+    scale = float(np.linalg.norm(extent))
     widest = float(extent.max())
-    # the diagonal without squaring the extents (1e-300 squared is 0, 1e300 squared inf)
-    scale = widest * float(np.linalg.norm(extent / widest)) if widest > 0 else 0.0
+    if (scale == 0.0 or not np.isfinite(scale)) and widest > 0.0:
+        # the extents squared under- or overflow (a scan in units of 1e-300 or 1e300)
+        scale = widest * float(np.linalg.norm(extent / widest))
     if scale <= 0.0:
         raise SliceRigError("All points are at one place: there is no shape to cut. "
                             "Check that the object's vertices are not all merged into one.")

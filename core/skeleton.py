@@ -239,9 +239,10 @@ def _with_thin(tree: Tree, slices: Slices, thin: ThinParts) -> tuple[Tree, Slice
 def _expand_members(ptr: np.ndarray, idx: np.ndarray, voxel: np.ndarray, n_vox: int):
     """Slice membership over level-0 voxels -> over every input point (both directions).
 
-    At a million points there are some 45 million memberships: the index arrays are
+    At five million points there are some 55 million memberships: the index arrays are
     int32 whenever they fit, and both directions are gathered from the small voxel-level
-    tables (one int64 temporary of the output's size each), never argsorted at full size."""
+    tables a few million entries at a time (no temporary of the output's size), never
+    argsorted at full size."""
     n_slices = len(ptr) - 1
     rows = csr_rows(ptr)
     # voxel -> slices (CSR), and voxel -> its input points (CSR)
@@ -256,9 +257,29 @@ def _expand_members(ptr: np.ndarray, idx: np.ndarray, voxel: np.ndarray, n_vox: 
     point_ptr = np.concatenate([[0], np.cumsum(counts)])
     total = int(point_ptr[-1])
     wide = np.int64 if max(total, len(voxel), n_slices) >= 2**31 - 1 else np.int32
-    point_idx = v_slices.astype(wide)[run_positions(v_ptr[voxel], counts)]
+    point_idx = _gather(v_slices.astype(wide), v_ptr[:-1], np.diff(v_ptr), voxel, point_ptr)
     # slice -> points: each slice takes the points of its voxels, voxel by voxel
     per_member = vox_count[idx]
     slice_ptr = np.concatenate([[0], np.cumsum(np.bincount(rows, weights=per_member, minlength=n_slices).astype(np.int64))])
-    slice_idx = vp_points.astype(wide)[run_positions(vp_ptr[idx], per_member)]
+    member_ptr = np.concatenate([[0], np.cumsum(per_member)])
+    slice_idx = _gather(vp_points.astype(wide), vp_ptr[:-1], vox_count, idx, member_ptr)
     return point_ptr, point_idx, slice_ptr, slice_idx
+
+
+_GATHER = 1 << 22  # entries gathered at once (a 32 MB int64 position buffer)
+
+
+def _gather(source: np.ndarray, start: np.ndarray, count: np.ndarray, items: np.ndarray,
+            out_ptr: np.ndarray) -> np.ndarray:
+    """The runs source[start[i]:start[i]+count[i]] for i in `items`, one after the other
+    (`out_ptr`: where each item's run begins, and the total), built in pieces of about
+    _GATHER entries so that the int64 positions never take the output's size."""
+    out = np.empty(int(out_ptr[-1]), source.dtype)
+    lo = 0
+    while lo < len(items):
+        hi = int(np.searchsorted(out_ptr, out_ptr[lo] + _GATHER, side="right")) - 1
+        hi = min(max(hi, lo + 1), len(items))
+        part = items[lo:hi]
+        out[out_ptr[lo] : out_ptr[hi]] = source[run_positions(start[part], count[part])]
+        lo = hi
+    return out
