@@ -94,8 +94,10 @@ def _merge(rel: np.ndarray, shift: float) -> tuple[np.ndarray, np.ndarray]:
     """One point per cell of MERGE (grid shifted by `shift` cells): the index of each
     cell's first point and the cell of every point. rel + 1 lies in [0.5, 1.5], so each
     cell index fits 21 bits and the key 63 (sorted keys, no per-point loop)."""
-    ijk = np.floor((rel + 1.0) / MERGE + shift).astype(np.int64)
-    key = (ijk[:, 0] * (2**21) + ijk[:, 1]) * (2**21) + ijk[:, 2]
+    key = np.zeros(len(rel), np.int64)
+    for axis in range(3):  # column by column: no (N,3) temporaries at five million points
+        key *= 2**21
+        key += np.floor((rel[:, axis] + 1.0) / MERGE + shift).astype(np.int64)
     _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
     return first, inverse.ravel()
 
@@ -104,9 +106,12 @@ def _isolated(points: np.ndarray, gap: float) -> tuple[np.ndarray, int]:
     """Which points to keep and how many were isolated: fewer than OUTLIER_K others in the
     block of 3 x 3 x 3 cells of OUTLIER spacings (`gap`) around their own. Counted per
     cell over sorted cell keys, so a million points cost a few vectorised passes."""
-    ijk = np.floor((points - points.min(axis=0)) / (OUTLIER * gap)).astype(np.int64) + 1
-    dims = ijk.max(axis=0) + 2
-    key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+    lo, cell = points.min(axis=0), OUTLIER * gap
+    dims = np.floor((points.max(axis=0) - lo) / cell).astype(np.int64) + 3
+    key = np.zeros(len(points), np.int64)
+    for axis in range(3):  # column by column, as in _merge
+        key *= dims[axis]
+        key += np.floor((points[:, axis] - lo[axis]) / cell).astype(np.int64) + 1
     cells, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
     cell_ijk = np.stack([cells // (dims[1] * dims[2]), cells // dims[2] % dims[1], cells % dims[2]], axis=1)
     around = np.zeros(len(cells), np.int64)

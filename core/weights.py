@@ -84,8 +84,9 @@ def bind_weights(points: np.ndarray, point_ptr: np.ndarray, point_idx: np.ndarra
     vote_bone, vote_weight = _slice_votes(centre, radius, head, tail, VOTE)
     split = vote_weight[:, 1] > 0  # slices near a joint
     n, b = len(p), len(head)
-    out_bone = np.zeros((n, INFLUENCES), np.int64)
+    out_bone = np.zeros((n, INFLUENCES), np.int32)  # (n,4) per point: int32 keeps 5M points light
     out_weight = np.zeros((n, INFLUENCES))
+    own_radius = np.zeros(n)  # each point's mean slice radius
     counts = np.diff(ptr)
     # both temporaries stay under _CHUNK elements: the tally and the gathered votes
     per_row = max(b, INFLUENCES * (len(idx) / max(n, 1)))
@@ -104,10 +105,11 @@ def bind_weights(points: np.ndarray, point_ptr: np.ndarray, point_idx: np.ndarra
         share = np.concatenate([vote_weight[s, 0], vote_weight[s[mixed], 1:].ravel()])
         tally = np.bincount(key, weights=share, minlength=(stop - start) * b)
         out_bone[start:stop], out_weight[start:stop] = _top(tally.reshape(stop - start, b))
+        own_radius[start:stop] = (np.bincount(row, weights=radius[s], minlength=stop - start)
+                                  / np.maximum(counts[start:stop], 1))
 
     # the candidates' shares from where each point lies along them
     voted = np.flatnonzero(out_weight.sum(axis=1) > 0)
-    own_radius = np.bincount(np.repeat(np.arange(n), counts), weights=radius[idx], minlength=n) / np.maximum(counts, 1)
     step = max(1, _CHUNK // (3 * INFLUENCES))
     for first in range(0, len(voted), step):
         rows = voted[first:first + step]
@@ -134,7 +136,7 @@ def bind_weights(points: np.ndarray, point_ptr: np.ndarray, point_idx: np.ndarra
     out_bone = np.where(out_weight > 0, out_bone, out_bone[:, :1])
     weight = out_weight.astype(np.float32)
     weight[:, 0] += np.float32(1.0) - weight.sum(axis=1)  # exact row sums after rounding
-    return Weights(deform[out_bone].astype(np.int32), weight, int(len(lonely)))
+    return Weights(deform.astype(np.int32)[out_bone], weight, int(len(lonely)))
 
 
 def _blend_along(p, head, tail, cand, valid, radius, blend) -> np.ndarray:
@@ -193,7 +195,7 @@ def _mean_of(bone: np.ndarray, weight: np.ndarray, nb: np.ndarray, n_bones: int)
     """Per row, the best 4 bones of the summed weights of its neighbours `nb` (rows of
     `bone` / `weight`, (m,4) each)."""
     m = len(bone)
-    out_bone, out_weight = np.empty((m, INFLUENCES), np.int64), np.empty((m, INFLUENCES))
+    out_bone, out_weight = np.empty((m, INFLUENCES), np.int32), np.empty((m, INFLUENCES))
     rows_per_chunk = max(1, _CHUNK // max(n_bones, nb.shape[1] * INFLUENCES))
     for start in range(0, m, rows_per_chunk):
         stop = min(m, start + rows_per_chunk)
@@ -275,4 +277,4 @@ def _check(points, point_ptr, point_idx, slice_centre, slice_radius):
         raise SliceRigError("The point -> slice table is corrupt; extract the skeleton again.")
     if len(idx) and (idx.min() < 0 or idx.max() >= len(centre)):
         raise SliceRigError("The point -> slice table refers to missing slices; extract the skeleton again.")
-    return p, ptr.astype(np.int64), idx.astype(np.int64), centre, radius
+    return p, ptr.astype(np.int64), idx, centre, radius  # idx stays int32: 55M memberships at 5M points

@@ -531,29 +531,27 @@ def deforming(bones: Bones) -> list[str]:
 def write_weights(obj, arm, bones: Bones, bone_of: np.ndarray, weight: np.ndarray) -> None:
     """Vertex groups named after the deforming bones, written in bulk: per bone and per
     quantised weight one `add(indices, w, 'REPLACE')`, never a per-vertex loop; then our
-    Armature modifier at the end of the stack and the parenting."""
+    Armature modifier at the end of the stack and the parenting. One bone's entries are
+    gathered at a time, so five million points never need a table of all of them."""
     remove_weights(obj)
     names = bones.names
-    n, k = bone_of.shape
-    level = np.rint(np.asarray(weight, dtype=np.float64) * WEIGHT_STEPS).astype(np.int64)
-    keep = (level > 0) & (bone_of >= 0)
-    vert = np.broadcast_to(np.arange(n)[:, None], (n, k))[keep]
-    bone, level = bone_of[keep].astype(np.int64), level[keep]
-    # sort by (bone, level) so each group of equal keys is one add() call
-    key = bone * (WEIGHT_STEPS + 1) + level
-    order = np.argsort(key, kind="stable")
-    key, vert = key[order], vert[order]
-    starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
-    ends = np.r_[starts[1:], len(key)]
+    level = np.rint(np.asarray(weight, dtype=np.float32) * np.float32(WEIGHT_STEPS)).astype(np.int16)
     groups = {}
     for name in deforming(bones):
         groups[name] = obj.vertex_groups.new(name=name)
         obj.slice_rig.groups.add().name = groups[name].name
         if name in arm.data.bones:
             arm.data.bones[name][_BONE_GROUP_KEY] = groups[name].name
-    for s, e in zip(starts, ends):
-        b, q = divmod(int(key[s]), WEIGHT_STEPS + 1)
-        groups[names[b]].add(vert[s:e].tolist(), q / WEIGHT_STEPS, "REPLACE")
+    for b in np.flatnonzero(np.asarray(bones.deform, bool)):
+        vert, col = np.nonzero((bone_of == b) & (level > 0))
+        if not len(vert):
+            continue
+        q = level[vert, col]
+        order = np.argsort(q, kind="stable")  # vertices ascending within each weight
+        q, vert = q[order], vert[order]
+        starts = np.flatnonzero(np.r_[True, q[1:] != q[:-1]])
+        for s, e in zip(starts, np.r_[starts[1:], len(q)]):
+            groups[names[b]].add(vert[s:e].tolist(), int(q[s]) / WEIGHT_STEPS, "REPLACE")
 
     mod = obj.modifiers.new(MODIFIER_NAME, "ARMATURE")
     mod.object = arm

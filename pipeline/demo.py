@@ -68,11 +68,13 @@ def link_cloud(bpy, name: str, points: np.ndarray, faces: np.ndarray | None = No
     when that would cost the scan precision (coordinates far from the origin for their
     size, such as georeferenced lidar), the object is placed at the middle of the points
     and its vertices stored relative to it, which keeps the shape exact."""
-    points = np.asarray(points, dtype=np.float64)
-    lo, hi = points.min(axis=0), points.max(axis=0)
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     origin = np.zeros(3)
-    if np.spacing(np.float32(np.abs(points).max())) > 1e-6 * float((hi - lo).max()):
-        origin = 0.5 * (lo + hi)
+    finite = points[np.all(np.isfinite(points), axis=1)]
+    if len(finite):
+        lo, hi = finite.min(axis=0), finite.max(axis=0)
+        if np.spacing(np.float32(np.abs(finite).max())) > 1e-6 * float((hi - lo).max()):
+            origin = 0.5 * (lo + hi)
     mesh = bpy.data.meshes.new(name)
     mesh.vertices.add(len(points))
     mesh.vertices.foreach_set("co", (points - origin).astype(np.float32).ravel())

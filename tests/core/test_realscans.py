@@ -119,12 +119,14 @@ def test_slab_thickness_is_in_point_spacings():
 
 
 def test_a_blob_is_refused_not_returned():
-    """A solid ball of points is no tube: the result would reach a sliver of it."""
+    """The surface of a potato (an ellipsoid 1 : 1.3 : 1.6) is no tube: a result would
+    reach a sliver of it, or be a stub with nothing to bend. (A solid ball is refused
+    earlier, as a volume: test_bad_input.)"""
     rng = np.random.default_rng(3)
-    ball = rng.normal(size=(20_000, 3))
-    ball *= (rng.random(20_000) ** (1 / 3) / np.linalg.norm(ball, axis=1))[:, None]
-    with pytest.raises(SliceRigError, match="not made of tube-like parts|not tubular"):
-        extract_skeleton(ball)
+    blob = rng.normal(size=(20_000, 3))
+    blob *= np.array([1.0, 1.3, 1.6]) / np.linalg.norm(blob, axis=1)[:, None]
+    with pytest.raises(SliceRigError, match="not made of tube-like parts|not tubular|blob or a box"):
+        extract_skeleton(blob)
 
 
 # ----------------------------------------------------------------------------- thin parts
