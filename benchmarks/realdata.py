@@ -1,7 +1,7 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Real-scan benchmark: every model in ../shared/data, scored by ../shared/tools/skeleton_score.py.
 
-    python -m slice_rig.benchmarks.realdata [--data DIR] [--out DIR] [--only NAME ...] [--jobs N]
+    python -m slice_rig.benchmarks.realdata [--data DIR] [--out DIR] [--only NAME ...] [--jobs N] [--seeds S ...]
 
 Each model is read with core.pointio (faces included), its skeleton extracted as
 `python -m slice_rig skeleton` would, written to OUT/real/<stem>.json and scored:
@@ -15,7 +15,11 @@ Each model is read with core.pointio (faces included), its skeleton extracted as
 - the noise series against their clean copy's skeleton (coverage of the clean one).
 
 Prints a Markdown table for the README and writes OUT/real/<stem>.png (skeleton over the
-scan). The scorer needs scipy (`pip install scipy`); the data folder is never copied
+scan). With several --seeds (the extractor's random subsets) every model is extracted once
+per seed and the table gives the median with the range (min-max), judged on the median:
+the extractor's discrete choices (seeds, merges, prunes) can move a model by 0.1 or more
+between seeds, so a change is judged on the spread, not on one draw. Seeds after the
+first write OUT/real/seed<S>/. The scorer needs scipy (`pip install scipy`); the data folder is never copied
 into the repository and the benchmark says so when it is missing.
 """
 
@@ -77,8 +81,8 @@ MODELS = [
 ]
 
 
-def _extract(data: Path, out: Path, name: str) -> dict:
-    """Runs in a worker: read, extract, write the JSON and the picture."""
+def _extract(data: Path, out: Path, name: str, seed: int = 0) -> dict:
+    """Runs in a worker: read, extract, write the JSON and (seed 0) the picture."""
     from ..core.errors import SliceRigError
     from ..core.pointio import read_scan, write_skeleton_json
     from ..core.skeleton import extract_skeleton
@@ -87,7 +91,7 @@ def _extract(data: Path, out: Path, name: str) -> dict:
     start = time.perf_counter()
     try:
         scan = read_scan(data / name)
-        sk = extract_skeleton(scan.points, scan.normals, faces=scan.faces)
+        sk = extract_skeleton(scan.points, scan.normals, faces=scan.faces, seed=seed)
     except SliceRigError as ex:
         return {**row, "refused": str(ex), "seconds": time.perf_counter() - start}
     except Exception as ex:  # the harness keeps going; a traceback is a bug to report
@@ -97,6 +101,8 @@ def _extract(data: Path, out: Path, name: str) -> dict:
     path = out / f"{Path(name).stem}.json"
     write_skeleton_json(path, sk)
     row["json"] = str(path)
+    if seed:
+        return row
     try:
         from .render import scatter_png, view_frame
 
@@ -121,12 +127,43 @@ def _parts(edges: list, count: int) -> int:
     return _components(count, np.asarray(edges, np.int64).reshape(-1, 2))
 
 
-def run(data: Path, out: Path, only: list[str] | None, jobs: int) -> tuple[str, list[dict]]:
+def _scored(data: Path, mode: str, ref: str | None, name: str, done: dict) -> tuple[float | None, float | None, dict]:
+    """(coverage, stray, scorer output) of one extraction `done[name]`."""
+    row = done[name]
+    if mode == "points":
+        s = _score([row["json"], "--points-only", "--model", str(data / name)])
+        return s.get("point_coverage"), s.get("skeleton_stray"), s
+    if mode == "series":
+        if "json" not in done[ref]:
+            return None, None, {"error": "clean copy failed"}
+        s = _score([row["json"], "--ref", done[ref]["json"], "--model", str(data / ref)])
+        return s.get("coverage"), s.get("stray"), s
+    extra = ["--ref-radius", "surface"] if mode == "surface" else []
+    s = _score([row["json"], "--ref", str(data / ref), "--model", str(data / name), *extra])
+    return s.get("coverage"), s.get("stray"), s
+
+
+def _spread(values: list[float]) -> str:
+    if len(values) == 1:
+        return f"{values[0]:.3f}"
+    return f"{np.median(values):.3f} ({min(values):.2f}-{max(values):.2f})"
+
+
+def run(data: Path, out: Path, only: list[str] | None, jobs: int, seeds: list[int] = (0,)) -> tuple[str, list[dict]]:
     out.mkdir(parents=True, exist_ok=True)
     models = [m for m in MODELS if not only or any(o in m[0] for o in only)]
     names = sorted({m[0] for m in models} | {m[2] for m in models if m[1] == "series"})
+    folders = {seed: out if seed == seeds[0] else out / f"seed{seed}" for seed in seeds}
+    for folder in folders.values():
+        folder.mkdir(parents=True, exist_ok=True)
+    work = [(name, seed) for seed in seeds for name in names]
     with ProcessPoolExecutor(max_workers=jobs) as pool:
-        done = dict(zip(names, pool.map(_extract, [data] * len(names), [out] * len(names), names)))
+        results = list(pool.map(_extract, [data] * len(work), [folders[s] for _, s in work], [n for n, _ in work],
+                                [s for _, s in work]))
+    by_seed = {seed: {} for seed in seeds}
+    for (name, seed), row in zip(work, results):
+        by_seed[seed][name] = row
+    done = by_seed[seeds[0]]
     lines = ["| model | points / faces | s | junctions / ends / parts | scored | coverage | stray | target | result |",
              "|---|--:|--:|---|---|--:|--:|---|---|"]
     rows = []
@@ -143,33 +180,30 @@ def run(data: Path, out: Path, only: list[str] | None, jobs: int) -> tuple[str, 
         sk = json.loads(Path(row["json"]).read_text())
         degree = np.bincount(np.asarray(sk["edges"], np.int64).ravel(), minlength=len(sk["nodes"]))
         topo = f"{int((degree >= 3).sum())} / {int((degree == 1).sum())} / {_parts(sk['edges'], len(sk['nodes']))}"
-        if mode == "points":
-            s = _score([row["json"], "--points-only", "--model", str(data / name)])
-            cov, stray = s.get("point_coverage"), s.get("skeleton_stray")
-        elif mode == "series":
-            if "json" not in done[ref]:
-                lines.append(f"| {name} | | | | {label} | | | | clean copy failed |")
-                continue
-            s = _score([row["json"], "--ref", done[ref]["json"], "--model", str(data / ref)])
-            cov, stray = s.get("coverage"), s.get("stray")
-        else:
-            extra = ["--ref-radius", "surface"] if mode == "surface" else []
-            s = _score([row["json"], "--ref", str(data / ref), "--model", str(data / name), *extra])
-            cov, stray = s.get("coverage"), s.get("stray")
-            topo += f" (ref {s.get('junctions_ref')} / {s.get('ends_ref')})" if "error" not in s else ""
-        row.update(score=s, coverage=cov, stray=stray)
-        if cov is None:
+        scores = [_scored(data, mode, ref, name, by_seed[seed]) for seed in seeds
+                  if "json" in by_seed[seed].get(name, {})]
+        s = scores[0][2]
+        if mode in ("ref", "surface") and "error" not in s:
+            topo += f" (ref {s.get('junctions_ref')} / {s.get('ends_ref')})"
+        covs = [c for c, _, _ in scores if c is not None]
+        strays = [t for c, t, _ in scores if c is not None]
+        if not covs:
             lines.append(f"| {name} | | | {topo} | {label} | | | | score error: {s.get('error', '?')[:80]} |")
             continue
+        cov, stray = float(np.median(covs)), float(np.median(strays))
+        row.update(score=s, coverage=cov, stray=stray, coverages=covs, strays=strays,
+                   failed_seeds=len(seeds) - len(covs))
         want = "" if target is None else f"cov >= {target:.2f}" + (f", stray <= {REF_STRAY:.2f}" if mode == "ref" else "")
         ok = target is None or (cov >= target and (mode != "ref" or stray <= REF_STRAY))
         row["pass"] = ok
+        lost = f" ({row['failed_seeds']} seeds refused)" if row["failed_seeds"] else ""
         lines.append(f"| {name} | {row['points']} / {row['faces']} | {row['seconds']:.1f} | {topo} | {label} | "
-                     f"{cov:.3f} | {stray:.3f} | {want} | {'—' if target is None else 'PASS' if ok else 'miss'} |")
+                     f"{_spread(covs)} | {_spread(strays)} | {want} | {'—' if target is None else 'PASS' if ok else 'miss'}{lost} |")
     judged = [r for r in rows if r.get("target") is not None]
     passed = sum(bool(r.get("pass")) for r in judged)
-    lines += ["", f"{passed}/{len(judged)} in target; "
-              f"{sum('crash' in r for r in rows)} crashes, {sum('refused' in r for r in rows)} refusals."]
+    every = [by_seed[seed][n] for seed in seeds for n in names]
+    lines += ["", f"{passed}/{len(judged)} in target{' (median over seeds ' + ', '.join(map(str, seeds)) + ')' if len(seeds) > 1 else ''}; "
+              f"{sum('crash' in r for r in every)} crashes, {sum('refused' in r for r in every)} refusals."]
     return "\n".join(lines), rows
 
 
@@ -179,6 +213,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=OUT_DIR / "real", help="skeletons and pictures (default benchmarks/out/real)")
     ap.add_argument("--only", nargs="+", metavar="NAME", help="only models whose file name contains NAME")
     ap.add_argument("--jobs", type=int, default=2, help="models extracted at once (default 2)")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0],
+                    help="extract every model once per seed; the table gives median (min-max) (default: 0)")
     args = ap.parse_args(argv)
     if not args.data.is_dir():
         print(f"Real scans skipped: {args.data} not found (it sits next to the repository, never inside it).")
@@ -191,7 +227,7 @@ def main(argv: list[str] | None = None) -> int:
     except ImportError:
         print("error: the scorer needs scipy: pip install scipy", file=sys.stderr)
         return 2
-    table, rows = run(args.data, args.out, args.only, args.jobs)
+    table, rows = run(args.data, args.out, args.only, args.jobs, args.seeds)
     print(table)
     (args.out / "results.json").write_text(json.dumps(rows, indent=1, default=str))
     return 0

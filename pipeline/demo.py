@@ -112,6 +112,7 @@ def load_scan(bpy, path: str | None, n_points: int, external: bool = False):
     scan = read_scan(p, external=external)
     if ext in POINT_FILES:
         return link_cloud(bpy, p.stem, scan.points, scan.faces)
+    del scan  # checked; Blender's importer reads it again (UVs, materials, normals)
     kind = IMPORTERS[ext]
     importer = {
         "ply": bpy.ops.wm.ply_import, "obj": bpy.ops.wm.obj_import,
