@@ -260,12 +260,15 @@ class _Batch:
                 missing = [ext for ext in OUTPUTS if not (stage / f"{p.stem}{ext}").is_file()]
                 if missing:
                     result.error = f"the worker wrote no {', '.join(missing)} file"
-            for ext in OUTPUTS:
-                target = self.out_dir / f"{p.stem}{ext}"
-                if result.error is None:
-                    os.replace(stage / target.name, target)
-                elif target.is_file():
-                    target.unlink()  # an earlier run's output of a file that failed now
+            if result.error is None:
+                try:
+                    for ext in OUTPUTS:
+                        os.replace(stage / f"{p.stem}{ext}", self.out_dir / f"{p.stem}{ext}")
+                except OSError as ex:
+                    result.error = f"cannot move the outputs into {self.out_dir}: {ex.strerror or ex}"
+            if result.error is not None:
+                for ext in OUTPUTS:  # no part of a set: an earlier run's, or one half moved
+                    (self.out_dir / f"{p.stem}{ext}").unlink(missing_ok=True)
             shutil.rmtree(stage, ignore_errors=True)
             self.stages.discard(stage)
             self.report(result)
@@ -279,7 +282,12 @@ class _Batch:
                 p = self.tasks.get_nowait()
             except queue.Empty:
                 break
-            stage = self._stage(p)
+            try:
+                stage = self._stage(p)
+            except OSError as ex:
+                with self.lock:
+                    self.report(Result(str(p), error=f"cannot write into {self.out_dir}: {ex.strerror or ex}"))
+                continue
             result = worker.rig({"path": str(p), "out": str(stage), "animate": self.animate,
                                  "external": self.external})
             if result is None:  # crashed or killed (out of memory): this file fails, a new worker takes the next

@@ -66,6 +66,16 @@ def factory_empty_scene():
     slice_rig_packaging.unregister_leftovers()
 
 
+@pytest.fixture
+def addon():
+    """The add-on registered in this process for the test (bpy.ops.object.slice_rig_*)."""
+    import slice_rig
+
+    slice_rig.register()
+    yield
+    slice_rig.unregister()
+
+
 def pytest_sessionfinish(session, exitstatus):
     # bpy 4.5 deadlocks at interpreter exit while a Python class is still registered
     # (e.g. one registered at import time): clean up so a leak fails, never hangs.

@@ -21,7 +21,7 @@ from mathutils import Vector
 from slice_rig.core.pointio import write_ply
 from slice_rig.core.samples import make_sample
 from slice_rig.pipeline import demo
-from test_operators import addon, sample_object, select_only, snapshot, world_vertices  # noqa: F401
+from test_operators import sample_object, select_only, snapshot, world_vertices
 
 OUTPUTS = (".abc", ".blend", ".glb", ".json")
 

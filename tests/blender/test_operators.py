@@ -10,7 +10,6 @@ import bpy
 import numpy as np
 import pytest
 
-import slice_rig
 from slice_rig.core.errors import Cancelled, SliceRigError
 from slice_rig.core.samples import make_sample
 from slice_rig.operators import background, steps
@@ -21,13 +20,6 @@ STORED = ("matrix", "nodes", "edges", "radius", "slice_centre", "slice_radius", 
 
 
 # ------------------------------------------------------------------------------ helpers
-
-
-@pytest.fixture
-def addon():
-    slice_rig.register()
-    yield
-    slice_rig.unregister()
 
 
 def link(obj):
