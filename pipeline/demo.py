@@ -84,6 +84,7 @@ def link_cloud(bpy, name: str, points: np.ndarray, faces: np.ndarray | None = No
         mesh.polygons.add(len(faces))
         mesh.polygons.foreach_set("loop_start", np.arange(0, 3 * len(faces), 3, dtype=np.int32))
         mesh.polygons.foreach_set("loop_total", np.full(len(faces), 3, np.int32))
+        mesh.shade_smooth()  # a scan's surface is smooth (flat faces split every vertex in an export)
     mesh.update()
     obj = bpy.data.objects.new(name, mesh)
     obj.location = origin
@@ -133,6 +134,8 @@ def load_scan(bpy, path: str | None, n_points: int, external: bool = False):
         for mod in list(o.modifiers):
             o.modifiers.remove(mod)
         o.vertex_groups.clear()
+        if len(o.data.polygons) and not o.data.has_custom_normals:
+            o.data.shade_smooth()  # no normals in the file: smooth, so exports keep shared vertices
     select(bpy, meshes)
     if len(meshes) > 1:
         bpy.ops.object.join()
@@ -277,11 +280,13 @@ def animate(bpy, obj, arm) -> dict:
     elif others:
         head = others[0]
 
+    # keys at frames 0, 6, 12, 18 and 24 (= 0 again): the clip runs from 0 to 1 s and loops
+    # without a held pose; the scene plays 0..23, so frame 24 (frame 0's pose) never shows twice
     scene = bpy.context.scene
-    scene.frame_start, scene.frame_end = 1, CYCLE
+    scene.frame_start, scene.frame_end = 0, CYCLE - 1
     scene.render.fps = 24
     for k in range(5):
-        frame = 1 + k * CYCLE // 4
+        frame = k * CYCLE // 4
         for leg in legs:
             foot = world(arm.data.bones[leg[-1]].tail_local) - centre  # a leg may start on the spine
             phase = np.sign(foot @ long) * np.sign(foot @ lateral) or 1.0  # a trot: diagonal pairs
@@ -291,7 +296,7 @@ def animate(bpy, obj, arm) -> dict:
                 _key_rotation(bpy, arm, name, up, TAIL_WAG / len(tail) * math.cos(math.pi * k), frame)
         if head is not None:
             _key_rotation(bpy, arm, head[0], up, HEAD_TURN * math.cos(math.pi * k / 2), frame)
-    scene.frame_set(1)
+    scene.frame_set(0)
     return {"legs": [c[0] for c in legs], "tail": tail or [], "head": head or []}
 
 

@@ -262,3 +262,26 @@ def test_an_interrupted_batch_stops_at_once_and_leaves_only_whole_sets(scans, tm
     while any(_alive(w) for w in workers) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not any(_alive(w) for w in workers), "the workers were stopped too"
+
+
+def test_a_mesh_without_normals_exports_smooth_with_its_vertices_shared(addon, tmp_path):
+    """An OBJ with no `vn` lines, or an OFF, comes in smooth: the .glb keeps one vertex per
+    scan vertex instead of splitting every flat face's corners."""
+    import json
+    import struct
+
+    rings, seg = 41, 24
+    a = np.linspace(0, 2 * np.pi, seg, endpoint=False)
+    co = [(0.1 * np.cos(t), 0.1 * np.sin(t), z) for z in np.linspace(0, 1, rings) for t in a]
+    quads = [(r * seg + j + 1, r * seg + (j + 1) % seg + 1, (r + 1) * seg + (j + 1) % seg + 1, (r + 1) * seg + j + 1)
+             for r in range(rings - 1) for j in range(seg)]
+    path = tmp_path / "tube.obj"
+    path.write_text("".join(f"v {x} {y} {z}\n" for x, y, z in co) + "".join(f"f {a} {b} {c} {d}\n" for a, b, c, d in quads))
+    obj = demo.load_scan(bpy, str(path), 0)
+    assert all(poly.use_smooth for poly in obj.data.polygons)
+    arm = demo.auto_rig(bpy, obj)
+    demo.export_glb(bpy, obj, arm, tmp_path / "tube.glb")
+    data = (tmp_path / "tube.glb").read_bytes()
+    gltf = json.loads(data[20:20 + struct.unpack("<I", data[12:16])[0]])
+    positions = gltf["accessors"][gltf["meshes"][0]["primitives"][0]["attributes"]["POSITION"]]
+    assert positions["count"] == len(co), f"{positions['count']} exported vertices for {len(co)}"

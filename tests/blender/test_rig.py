@@ -428,6 +428,10 @@ def test_the_demo_writes_a_posed_animated_quadruped(tmp_path):
     assert len(gltf["skins"]) == 1 and len(gltf["skins"][0]["joints"]) >= 6
     assert gltf["meshes"][0]["primitives"][0]["mode"] == 0, "the cloud as loose points"
     assert gltf.get("animations"), "the walk cycle is in the glTF"
+    # one loop of exactly 1 s from t = 0, its last pose its first: played modulo its length
+    # (as engines and three.js loop), no pose is held or shown twice
+    times = [gltf["accessors"][smp["input"]] for smp in gltf["animations"][0]["samplers"]]
+    assert all(abs(t["min"][0]) < 1e-6 and abs(t["max"][0] - 1.0) < 1e-6 for t in times), times[0]
 
     rest, posed = (grey(out / f) for f in ("rest.png", "posed.png"))
     assert rest.shape == (120, 160)
@@ -439,7 +443,8 @@ def test_the_demo_writes_a_posed_animated_quadruped(tmp_path):
         bpy.ops.wm.open_mainfile(filepath=str(out / "quadruped.blend"), load_ui=False)
         arm = bpy.data.objects["quadruped"].slice_rig.armature
         assert arm.animation_data.action is not None
-        assert bpy.context.scene.frame_end == demo.CYCLE
+        scene = bpy.context.scene
+        assert (scene.frame_start, scene.frame_end) == (0, demo.CYCLE - 1), "the scene plays one cycle, once"
     finally:
         slice_rig.unregister()
 
