@@ -198,14 +198,18 @@ class _Worker:
     in its own session, so a Ctrl-C in the terminal reaches the batch only, which then
     kills it (no worker reports a file as failed because the user interrupted)."""
 
-    def __init__(self):
+    def __init__(self, lock: threading.Lock, stopping: threading.Event):
         self.proc: subprocess.Popen | None = None
         self.died: int | None = None  # exit status of the last process that ended
+        self.lock, self.stopping = lock, stopping  # the batch's: no process starts once it stops
 
     def rig(self, task: dict) -> Result | None:
-        if self.proc is None:
-            self.proc = subprocess.Popen(_worker_command(), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                         text=True, bufsize=1, start_new_session=True)
+        with self.lock:
+            if self.stopping.is_set():
+                return None
+            if self.proc is None:
+                self.proc = subprocess.Popen(_worker_command(), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                             text=True, bufsize=1, start_new_session=True)
         try:
             self.proc.stdin.write(json.dumps(task) + "\n")
             self.proc.stdin.flush()
@@ -218,6 +222,7 @@ class _Worker:
         return None
 
     def kill(self) -> None:
+        """Called by the batch with its lock held (see rig)."""
         proc = self.proc
         if proc is not None and proc.poll() is None:
             proc.kill()
@@ -236,7 +241,7 @@ class _Batch:
     """The files of one run, their hidden staging folders in DIR and the workers."""
 
     def __init__(self, todo: list[Path], out_dir: Path, animate: bool, external: bool, report):
-        self.todo, self.out_dir, self.report = todo, out_dir, report
+        self.out_dir, self.report = out_dir, report
         self.animate, self.external = animate, external
         self.tasks: queue.Queue[Path] = queue.Queue()
         for p in todo:
@@ -274,7 +279,7 @@ class _Batch:
             self.report(result)
 
     def _drive(self) -> None:
-        worker = _Worker()
+        worker = _Worker(self.lock, self.stopping)
         with self.lock:
             self.workers.append(worker)
         while not self.stopping.is_set():
@@ -311,10 +316,8 @@ class _Batch:
         """Kill the workers and remove every unfinished file's staging folder."""
         with self.lock:
             self.stopping.set()
-            workers = list(self.workers)
-        for w in workers:
-            w.kill()
-        with self.lock:
+            for w in self.workers:
+                w.kill()
             for stage in self.stages:
                 shutil.rmtree(stage, ignore_errors=True)
             self.stages.clear()
