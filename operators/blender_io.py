@@ -528,10 +528,12 @@ def deforming(bones: Bones) -> list[str]:
     return [name for name, d in zip(bones.names, bones.deform) if d]
 
 
-def write_weights(obj, arm, bones: Bones, bone_of: np.ndarray, weight: np.ndarray) -> None:
+def write_weights(obj, arm, bones: Bones, bone_of: np.ndarray, weight: np.ndarray,
+                  preserve_volume: bool = False) -> None:
     """Vertex groups named after the deforming bones, written in bulk: per bone and per
     quantised weight one `add(indices, w, 'REPLACE')`, never a per-vertex loop; then our
-    Armature modifier at the end of the stack and the parenting. One bone's entries are
+    Armature modifier at the end of the stack (linear skinning, as every exporter and
+    engine skins, unless `preserve_volume`) and the parenting. One bone's entries are
     gathered at a time, so five million points never need a table of all of them."""
     remove_weights(obj)
     names = bones.names
@@ -557,7 +559,7 @@ def write_weights(obj, arm, bones: Bones, bone_of: np.ndarray, weight: np.ndarra
     mod.object = arm
     mod.use_vertex_groups = True
     mod.use_bone_envelopes = False
-    mod.use_deform_preserve_volume = True
+    mod.use_deform_preserve_volume = preserve_volume
     obj.slice_rig.modifier = mod.name
     parent_to(obj, arm)
 

@@ -277,7 +277,8 @@ class Job:
             if self.rig:
                 io.remove_weights(obj)
                 arm = io.build_armature(context, obj, scan.bones)
-                io.write_weights(obj, arm, scan.bones, scan.weights.bone, scan.weights.weight)
+                io.write_weights(obj, arm, scan.bones, scan.weights.bone, scan.weights.weight,
+                                 context.scene.slice_rig.preserve_volume)
                 _mark_source(obj, "BOUND")
             else:
                 _mark_source(obj, "EXTRACTED" if io.our_armature(obj) is None else obj.slice_rig.state)
@@ -346,7 +347,7 @@ def bind(context, objs, progress: Progress, rebind: bool = False):
         computed.append((obj, arm, bones, weights, out))
         progress.overall((i + 1) / len(objs))
     for obj, arm, bones, weights, out in computed:
-        io.write_weights(obj, arm, bones, weights.bone, weights.weight)
+        io.write_weights(obj, arm, bones, weights.bone, weights.weight, context.scene.slice_rig.preserve_volume)
         _mark_source(obj, "BOUND")
         out.seconds = time.perf_counter() - out.started
     return [c[4] for c in computed], warnings

@@ -24,6 +24,7 @@ class VIEW3D_PT_slice_rig_main(bpy.types.Panel):
         col.prop(settings, "thickness", text="Slice Thickness")
         col.prop(settings, "angle_step")
         col.prop(settings, "bone_length", text="Bone Length (radii)")
+        col.prop(settings, "preserve_volume")
 
         layout.operator("object.slice_rig_auto", icon="ARMATURE_DATA")
         col = layout.column(align=True)

@@ -73,6 +73,12 @@ class SLICE_RIG_PG_settings(bpy.types.PropertyGroup):
             name="Bone Length",
             description="Target bone length, in local tube radii (a leg 4 cm thick with 2.5 gives 5 cm bones)",
             default=BONE_LENGTH_DEFAULT, min=0.5, max=50.0),
+        "preserve_volume": BoolProperty(
+            name="Preserve Volume",
+            description="Skin with dual quaternions in Blender (bent joints keep their volume). Off by default: "
+                        "glTF, FBX and game engines skin linearly, so with it on an exported pose no longer "
+                        "matches Blender's",
+            default=False),
         **_advanced(_DEFAULTS),
     }
 

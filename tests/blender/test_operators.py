@@ -181,7 +181,8 @@ def test_step_by_step_on_a_vertex_only_cloud(addon, capfd):
     assert [g.name for g in obj.vertex_groups] == deforming
     assert len(deforming) >= n_bones - 1, "at most a control root bone gets no group"
     mod = obj.modifiers[-1]
-    assert mod.type == "ARMATURE" and mod.object == arm and mod.use_deform_preserve_volume
+    assert mod.type == "ARMATURE" and mod.object == arm
+    assert not mod.use_deform_preserve_volume, "linear skinning, as glTF, FBX and engines skin"
     assert obj.parent == arm
     total = vertex_weights(obj)
     assert np.allclose(total, 1.0, atol=4 / 1024), "every point's weights sum to 1"
@@ -208,6 +209,16 @@ def test_step_by_step_on_a_vertex_only_cloud(addon, capfd):
     assert len(obj.vertex_groups) == 0 and len(obj.modifiers) == 0 and obj.parent is None
     assert len(bpy.data.armatures) == 0 and sorted(bpy.data.meshes.keys()) == [obj.data.name]
     assert obj.slice_rig.state == "NONE" and "nodes" not in obj.slice_rig
+
+
+def test_preserve_volume_is_a_setting_that_rebind_applies(addon):
+    obj = sample_object("tube", 2000)
+    select_only(obj)
+    assert bpy.ops.object.slice_rig_auto() == {"FINISHED"}
+    assert not obj.modifiers[-1].use_deform_preserve_volume
+    bpy.context.scene.slice_rig.preserve_volume = True
+    assert bpy.ops.object.slice_rig_rebind() == {"FINISHED"}
+    assert obj.modifiers[-1].type == "ARMATURE" and obj.modifiers[-1].use_deform_preserve_volume
 
 
 def test_auto_on_a_mesh_with_faces_keeps_user_data_and_reruns_cleanly(addon):
