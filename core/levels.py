@@ -39,10 +39,11 @@ def sample_spacing(points: np.ndarray, rng: np.random.Generator) -> float:
     return float(np.median(dist[:, 1])) * np.sqrt(len(pick) / len(points))
 
 
-def build_levels(points: np.ndarray, max_points: int, neighbours: int,
-                 rng: np.random.Generator) -> tuple[list[Level], np.ndarray, bool]:
+def build_levels(points: np.ndarray, max_points: int, neighbours: int, rng: np.random.Generator,
+                 check=lambda: None) -> tuple[list[Level], np.ndarray, bool]:
     """Levels from fine to coarse, the level-0 point of every input point, and whether the
-    scan was noisy (see denoise: thicker than NOISY), which gives it an averaged level 0."""
+    scan was noisy (see denoise: thicker than NOISY), which gives it an averaged level 0.
+    `check()` is called between the steps (it raises to cancel)."""
     raw_spacing = sample_spacing(points, rng)
     spacing = raw_spacing * 0.9
     sub = subset(points, rng)
@@ -51,9 +52,11 @@ def build_levels(points: np.ndarray, max_points: int, neighbours: int,
         spacing *= 1.25
     reps, voxel = voxel_reps(points, spacing)
     base_pts = points[reps]
+    check()
     noisy = thickness(sub, sub_spacing, rng) > NOISY
     if noisy:
         base_pts, spacing, voxel = _denoised_base(points, reps, voxel, sub, sub_spacing, max_points, rng)
+    check()
     levels: list[Level] = []
     current = np.arange(len(base_pts))
     owner = np.arange(len(base_pts))
@@ -63,6 +66,7 @@ def build_levels(points: np.ndarray, max_points: int, neighbours: int,
         grid = Grid(pts, 2.0 * h)
         normals, border, thin = local_frames(grid, pts, neighbours)
         levels.append(Level(h, pts, grid, normals, border, thin, current, owner))
+        check()
         if len(current) < 400:
             break
         keep, cell = voxel_reps(pts, 2.0 * h)

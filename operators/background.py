@@ -78,13 +78,19 @@ class RunsInBackground:
         return {"RUNNING_MODAL"}
 
     def _status(self, context) -> None:
+        """Status bar and progress, touched only when what they show changes (each change
+        redraws the window, which costs seconds of CPU on software-drawn displays)."""
         job = self._worker.job
         verb = "rigging" if self.RIG else "extracting"
         text = f"Slice Rig: {verb} {job.names} ... {100 * job.fraction:.0f}%   Esc: cancel"
         if self._worker.stop.is_set():
             text = "Slice Rig: cancelling ..."
+        shown = (text, int(1000 * job.fraction))
+        if shown == getattr(self, "_shown", None):
+            return
+        self._shown = shown
         context.workspace.status_text_set(text)
-        context.window_manager.progress_update(int(1000 * job.fraction))
+        context.window_manager.progress_update(shown[1])
 
     def modal(self, context, event):
         if event.type == "ESC" and event.value == "PRESS":
@@ -103,6 +109,8 @@ class RunsInBackground:
         wm.progress_end()
         context.workspace.status_text_set(None)
         steps.BUSY.difference_update(self._names)
+        for area in context.screen.areas if context.screen else ():
+            area.tag_redraw()  # the sidebar's buttons are greyed out while busy: redraw them now
 
     def _finish(self, context):
         self._cleanup(context)

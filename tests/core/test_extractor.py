@@ -256,6 +256,20 @@ def test_cancel_raises_cancelled():
     assert len(polls) == 4
 
 
+def test_cancel_is_polled_from_the_start_and_between_levels():
+    """Esc must act at once: cancel is asked before conditioning, after it and after each
+    step of building the levels, before the first plane is cut (it was first asked after
+    all of them, some 40% into a run)."""
+    events = []
+    sample = make_sample("tube", "clean", 4000, seed=2)
+    extract_skeleton(sample.points, progress=lambda f, m: events.append(m),
+                     cancel=lambda: events.append("poll") or False)
+    before_planes = events[: next(i for i, e in enumerate(events) if e not in ("poll", "conditioning points",
+                                                                                 "indexing points"))]
+    assert before_planes[:2] == ["conditioning points", "poll"], events[:6]
+    assert before_planes.count("poll") >= 5, before_planes
+
+
 def test_progress_fractions_increase_to_one(tube):
     calls = tube[2]
     fractions = [f for f, _ in calls]
