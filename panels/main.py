@@ -21,10 +21,12 @@ class VIEW3D_PT_slice_rig_main(bpy.types.Panel):
         settings = context.scene.slice_rig
 
         col = layout.column()
-        col.prop(settings, "thickness", text="Slice Thickness")
+        col.prop(settings, "thickness")
         col.prop(settings, "angle_step")
-        col.prop(settings, "bone_length", text="Bone Length (radii)")
-        col.prop(settings, "preserve_volume")
+        col.prop(settings, "bone_length")  # in local radii: the tooltip says so
+        row = layout.row()
+        row.use_property_split = False  # a checkbox with its label beside it, at any sidebar width
+        row.prop(settings, "preserve_volume")
 
         layout.operator("object.slice_rig_auto", icon="ARMATURE_DATA")
         col = layout.column(align=True)

@@ -40,10 +40,10 @@ def _advanced(defaults: SkeletonParams) -> dict:
             name="Prune Twigs", description="Side branches shorter than this many junction radii are noise and removed",
             default=d, min=0.0, soft_max=10.0),
         "merge": lambda d: FloatProperty(
-            name="Merge Junctions", description="Junctions closer than this many local radii become one joint",
+            name="Merge Joints", description="Junctions closer than this many local radii become one joint",
             default=d, min=0.0, soft_max=5.0),
         "smooth": lambda d: IntProperty(
-            name="Smoothing Passes", description="Smoothing passes along each skeleton chain",
+            name="Smoothing", description="Smoothing passes along each skeleton chain",
             default=d, min=0, soft_max=100),
         "max_points": lambda d: IntProperty(
             name="Plane Points", description="Cutting planes are evaluated on at most this many "

@@ -523,7 +523,7 @@ class _Layout:
 
     def prop(self, data, name, **kw):
         assert name in data.bl_rna.properties, f"panel shows unknown property {name}"
-        self.log.append(("prop", data.bl_rna.properties[name].name))
+        self.log.append(("prop", kw.get("text", data.bl_rna.properties[name].name), self.use_property_split))
 
     def operator(self, idname, **kw):
         sub, op = idname.split(".")
@@ -546,7 +546,11 @@ def test_sidebar_panels_show_the_settings_and_every_step(addon):
     shown = [entry[1] for entry in log]
     for op in OPS:
         assert f"object.slice_rig_{op}" in shown
-    for label in ("Slice Thickness", "Angle Step", "Bone Length"):
+    for label in ("Slice Thickness", "Angle Step", "Bone Length", "Preserve Volume"):
         assert label in shown
+    # labels beside a value get some 40% of the default sidebar: "Bone Length (radii)",
+    # "Merge Junctions" and "Smoothing Passes" were cut there, "Slice Thickness" fits
+    split = [entry[1] for entry in log if entry[0] == "prop" and entry[2] is not False]
+    assert all(len(label) <= 15 and label not in ("Merge Junctions", "Smoothing Passes") for label in split), split
     assert "Not Rigged" in shown, "the active scan's state"
     assert bpy.types.VIEW3D_PT_slice_rig_advanced.bl_parent_id == "VIEW3D_PT_slice_rig_main"
