@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from pathlib import Path
 
 from .pipeline.batch import add_arguments as batch_arguments
 
@@ -57,7 +58,9 @@ def _cmd_rig(args: argparse.Namespace) -> int:
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m slice_rig",
+    # `slice-rig` when pip installed the command, `python -m slice_rig` from a checkout
+    prog = "slice-rig" if Path(sys.argv[0]).name == "slice-rig" else "python -m slice_rig"
+    parser = argparse.ArgumentParser(prog=prog,
                                      description="Slice Rig: curve-skeletons of scans by optimal cutting planes.")
     commands = parser.add_subparsers(dest="command", metavar="COMMAND")
     commands.required = True
