@@ -4,7 +4,7 @@
     skeleton IN OUT.json [--thickness K] [--angle-step DEG] [--allow-external]
         Curve-skeleton of a scan file (PLY, OFF, OBJ, STL, glTF, XYZ; faces are used) as JSON
         {"nodes": [[x,y,z],...], "edges": [[i,j],...], "radius": [...]}.
-    rig INPUT... --out DIR [--jobs N] [--animate] [--allow-external]
+    rig INPUT... --out DIR [--jobs N] [--animate] [--up auto|x|y|z] [--allow-external]
         Rig scan files and folders headless through bpy (pipeline/batch.py): writes
         DIR/<stem>.blend, .glb, .abc and .json per file, one progress line per file.
 
@@ -54,7 +54,8 @@ def _cmd_rig(args: argparse.Namespace) -> int:
     # --jobs 1, else only in the worker processes), never at the top of a module.
     from .pipeline import batch
 
-    return batch.run(args.inputs, args.out, jobs=args.jobs, animate=args.animate, external=args.allow_external)
+    return batch.run(args.inputs, args.out, jobs=args.jobs, animate=args.animate, external=args.allow_external,
+                     up=args.up)
 
 
 def _parser() -> argparse.ArgumentParser:

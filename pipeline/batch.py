@@ -62,6 +62,7 @@ import time
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from types import SimpleNamespace
 
 from ..core.errors import SliceRigError
 
@@ -131,13 +132,16 @@ def _stdout_to_stderr():
 OUTPUTS = (".json", ".glb", ".abc", ".blend")  # one file's set, in the order it is moved into place
 
 
-def rig_file(path: str, out: str, animate: bool = False, external: bool = False) -> Result:
-    """Rig one scan in an empty factory scene and write <stem>.json/.glb/.abc/.blend to
-    the folder `out`. Never raises for a bad scan: the reason is in Result.error."""
+def rig_file(path: str, out: str, animate: bool = False, external: bool = False, up: str = "auto") -> Result:
+    """Rig one scan in an empty factory scene (its `up` axis turned to Blender's +Z) and
+    write <stem>.json (the skeleton in the file's own frame, as `skeleton` writes it),
+    .glb, .abc and .blend to the folder `out`. Never raises for a bad scan: the reason is
+    in Result.error."""
     import bpy
 
     from ..core.pointio import write_skeleton_json
-    from .demo import addon_session, animate as walk_cycle, auto_rig, export_abc, export_glb, load_scan, save_blend
+    from .demo import (UP_ROTATIONS, addon_session, animate as walk_cycle, auto_rig, export_abc, export_glb, file_up,
+                       load_scan, save_blend)
 
     start = time.perf_counter()
     result = Result(path)
@@ -147,12 +151,15 @@ def rig_file(path: str, out: str, animate: bool = False, external: bool = False)
         with _stdout_to_stderr(), addon_session(bpy):
             from ..operators import blender_io
 
-            obj = load_scan(bpy, path, 0, external=external)
+            obj = load_scan(bpy, path, 0, external=external, up=up)
             arm = auto_rig(bpy, obj)
             if animate:
                 walk_cycle(bpy, obj, arm)
             result.bones, result.points = len(arm.data.bones), len(obj.data.vertices)
-            write_skeleton_json(out_dir / f"{stem}.json", blender_io.load_skeleton(obj))
+            stored = blender_io.load_skeleton(obj)  # scene = R @ file, so file = scene @ R (rows)
+            in_file = stored.nodes @ UP_ROTATIONS[file_up(path, up)]
+            write_skeleton_json(out_dir / f"{stem}.json", SimpleNamespace(nodes=in_file, edges=stored.edges,
+                                                                          radius=stored.radius))
             export_glb(bpy, obj, arm, out_dir / f"{stem}.glb")  # before the .blend, as in the demo
             export_abc(bpy, obj, out_dir / f"{stem}.abc")
             save_blend(bpy, out_dir / f"{stem}.blend")
@@ -187,7 +194,7 @@ def _serve() -> int:
     RESULT line back."""
     for line in sys.stdin:
         task = json.loads(line)
-        result = rig_file(task["path"], task["out"], task["animate"], task["external"])
+        result = rig_file(task["path"], task["out"], task["animate"], task["external"], task["up"])
         sys.stdout.write(RESULT + json.dumps(asdict(result)) + "\n")
         sys.stdout.flush()
     return 0
@@ -240,9 +247,9 @@ class _Worker:
 class _Batch:
     """The files of one run, their hidden staging folders in DIR and the workers."""
 
-    def __init__(self, todo: list[Path], out_dir: Path, animate: bool, external: bool, report):
+    def __init__(self, todo: list[Path], out_dir: Path, animate: bool, external: bool, up: str, report):
         self.out_dir, self.report = out_dir, report
-        self.animate, self.external = animate, external
+        self.animate, self.external, self.up = animate, external, up
         self.tasks: queue.Queue[Path] = queue.Queue()
         for p in todo:
             self.tasks.put(p)
@@ -294,7 +301,7 @@ class _Batch:
                     self.report(Result(str(p), error=f"cannot write into {self.out_dir}: {ex.strerror or ex}"))
                 continue
             result = worker.rig({"path": str(p), "out": str(stage), "animate": self.animate,
-                                 "external": self.external})
+                                 "external": self.external, "up": self.up})
             if result is None:  # crashed or killed (out of memory): this file fails, a new worker takes the next
                 result = Result(str(p), error=f"worker process failed (exit status {worker.died})")
             self._finish(p, stage, result)
@@ -367,7 +374,8 @@ def _sigterm_interrupts():
         signal.signal(signal.SIGTERM, old)
 
 
-def run(inputs, out, jobs: int | None = None, animate: bool = False, external: bool = False, echo=print) -> int:
+def run(inputs, out, jobs: int | None = None, animate: bool = False, external: bool = False, up: str = "auto",
+        echo=print) -> int:
     """Rig every scan of `inputs` into the folder `out`; 0 if all were rigged, else 1.
     KeyboardInterrupt (Ctrl-C, SIGTERM) propagates once the workers are gone."""
     jobs = (os.cpu_count() or 1) if jobs is None else jobs
@@ -391,7 +399,7 @@ def run(inputs, out, jobs: int | None = None, animate: bool = False, external: b
         report(Result(str(p), error=why))
     if todo:
         with _sigterm_interrupts():
-            _Batch(todo, out_dir, animate, external, report).run(min(jobs, len(todo)))
+            _Batch(todo, out_dir, animate, external, up, report).run(min(jobs, len(todo)))
     return 1 if failed else 0
 
 
@@ -404,6 +412,9 @@ def add_arguments(parser) -> None:
                         help="files rigged at once in worker processes (default: the number of CPUs)")
     parser.add_argument("--animate", action="store_true",
                         help="give every rig the demo's 24-frame cycle (legs swing, tail wags)")
+    parser.add_argument("--up", choices=("auto", "x", "y", "z"), default="auto",
+                        help="the scans' up axis, turned to Blender's +Z (auto: y for OBJ and glTF, the file's z "
+                             "for PLY, STL, OFF and XYZ); the skeleton .json stays in the file's own frame")
     parser.add_argument("--allow-external", action="store_true",
                         help="let a scan read files it names outside its own folder (OBJ materials, glTF "
                              "buffers and textures; refused by default)")
@@ -420,7 +431,8 @@ def script_main(argv: list[str]) -> int:
     add_arguments(parser)
     args = parser.parse_args(argv)
     try:
-        return run(args.inputs, args.out, jobs=args.jobs, animate=args.animate, external=args.allow_external)
+        return run(args.inputs, args.out, jobs=args.jobs, animate=args.animate, external=args.allow_external,
+                   up=args.up)
     except SliceRigError as ex:
         print(f"error: {ex}", file=sys.stderr)
         return 2

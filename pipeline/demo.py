@@ -52,8 +52,9 @@ def parse(argv) -> argparse.Namespace:
     ap.add_argument("scan", nargs="?", help="scan file (default: the built-in quadruped sample)")
     ap.add_argument("--out", default="out", help="output folder (default: ./out)")
     ap.add_argument("--points", type=int, default=20000, help="points of the built-in sample")
-    ap.add_argument("--up", choices=("x", "y", "z"), default="z",
-                    help="the scan's up axis (many .off/.xyz files are y-up; Blender's importers convert)")
+    ap.add_argument("--up", choices=UP_CHOICES, default="auto",
+                    help="the scan's up axis, turned to Blender's +Z (auto: y for OBJ and glTF, "
+                         "the file's z for PLY, STL, OFF, XYZ)")
     ap.add_argument("--resolution", default="960x720", help="preview image size, WIDTHxHEIGHT")
     ap.add_argument("--no-render", action="store_true", help="skip the preview images")
     return ap.parse_args(argv)
@@ -93,12 +94,32 @@ def link_cloud(bpy, name: str, points: np.ndarray, faces: np.ndarray | None = No
     return obj
 
 
-def load_scan(bpy, path: str | None, n_points: int, external: bool = False):
-    """The scan as one mesh object in an empty scene. Every file is read by Slice Rig's
-    own reader first, even one Blender's importer then loads (for its UVs, materials and
-    normals): a damaged file, NaN coordinates (which the importers would turn into the
-    origin), a pipe or a file named outside the scan's folder is refused before Blender
-    sees it."""
+# Blender is Z-up. A file's up axis becomes +Z through these rotations (scene = R @ file):
+# y-up the way Blender's OBJ and glTF importers convert (file -z becomes +y), x-up by a
+# cyclic permutation.
+UP_ROTATIONS = {
+    "z": np.eye(3),
+    "y": np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]),
+    "x": np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]]),
+}
+UP_CHOICES = ("auto", "x", "y", "z")
+
+
+def file_up(path: str | None, up: str = "auto") -> str:
+    """The up axis of a scan file: `up` unless "auto", which is the format's convention:
+    OBJ and glTF are y-up, PLY, STL, OFF and XYZ are taken as stored (z-up)."""
+    if up != "auto":
+        return up
+    return "y" if path is not None and Path(path).suffix.lower() in (".obj", ".glb", ".gltf") else "z"
+
+
+def load_scan(bpy, path: str | None, n_points: int, external: bool = False, up: str = "auto"):
+    """The scan as one mesh object in an empty scene, its `up` axis (see file_up) turned to
+    Blender's +Z: scene coordinates are UP_ROTATIONS[file_up(path, up)] @ the file's.
+    Every file is read by Slice Rig's own reader first, even one Blender's importer then
+    loads (for its UVs, materials and normals): a damaged file, NaN coordinates (which the
+    importers would turn into the origin), a pipe or a file named outside the scan's
+    folder is refused before Blender sees it."""
     if path is None:
         from ..core.samples import quadruped_cloud
 
@@ -110,16 +131,20 @@ def load_scan(bpy, path: str | None, n_points: int, external: bool = False):
     if ext not in IMPORTERS and ext not in POINT_FILES:
         known = ", ".join(sorted(set(IMPORTERS) | POINT_FILES))
         raise SliceRigError(f"Cannot read {p.name}: use one of {known}")
+    if up not in UP_CHOICES:
+        raise SliceRigError(f"Unknown up axis {up!r}: use one of {', '.join(UP_CHOICES)}")
+    rotation = UP_ROTATIONS[file_up(path, up)]
     scan = read_scan(p, external=external)
     if ext in POINT_FILES:
-        return link_cloud(bpy, p.stem, scan.points, scan.faces)
+        return link_cloud(bpy, p.stem, scan.points @ rotation.T, scan.faces)
     del scan  # checked; Blender's importer reads it again (UVs, materials, normals)
     kind = IMPORTERS[ext]
-    importer = {
-        "ply": bpy.ops.wm.ply_import, "obj": bpy.ops.wm.obj_import,
-        "stl": bpy.ops.wm.stl_import, "gltf": bpy.ops.import_scene.gltf,
-    }[kind]
-    importer(filepath=str(p))
+    if kind == "gltf":  # always converts its y-up to Blender's z-up
+        bpy.ops.import_scene.gltf(filepath=str(p))
+        rotation = rotation @ UP_ROTATIONS["y"].T
+    else:  # the file's own axes, turned below
+        importer = {"ply": bpy.ops.wm.ply_import, "obj": bpy.ops.wm.obj_import, "stl": bpy.ops.wm.stl_import}[kind]
+        importer(filepath=str(p), forward_axis="Y", up_axis="Z")
     meshes = [o for o in bpy.context.scene.objects if o.type == "MESH"]
     if not meshes:
         raise SliceRigError(f"{p.name} holds no mesh")
@@ -127,10 +152,16 @@ def load_scan(bpy, path: str | None, n_points: int, external: bool = False):
         if o.type != "MESH":
             bpy.data.objects.remove(o)
     bpy.context.view_layer.update()  # else view_layer.objects still lists the removed ones as None
+    from mathutils import Matrix
+
+    turn = Matrix(np.block([[rotation, np.zeros((3, 1))], [np.zeros((1, 3)), np.ones((1, 1))]]).tolist())
     for o in meshes:
         world = o.matrix_world.copy()
         o.parent = None
-        o.matrix_world = world
+        if o.data.users > 1:  # an instanced mesh: each object gets its own copy to transform
+            o.data = o.data.copy()
+        o.data.transform(turn @ world)  # into the mesh data: the object at the identity
+        o.matrix_world = Matrix.Identity(4)
         for mod in list(o.modifiers):
             o.modifiers.remove(mod)
         o.vertex_groups.clear()
@@ -380,10 +411,7 @@ def run(args) -> Path:
     out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
-    obj = load_scan(bpy, args.scan, args.points)
-    if args.up != "z":  # an object rotation: the rig works in world space, the data stays
-        obj.rotation_euler = (math.pi / 2, 0.0, 0.0) if args.up == "y" else (0.0, -math.pi / 2, 0.0)
-        bpy.context.view_layer.update()
+    obj = load_scan(bpy, args.scan, args.points, up=args.up)
     name = obj.name
     n = len(obj.data.vertices)
     vertex_only = len(obj.data.polygons) == 0

@@ -285,3 +285,30 @@ def test_a_mesh_without_normals_exports_smooth_with_its_vertices_shared(addon, t
     gltf = json.loads(data[20:20 + struct.unpack("<I", data[12:16])[0]])
     positions = gltf["accessors"][gltf["meshes"][0]["primitives"][0]["attributes"]["POSITION"]]
     assert positions["count"] == len(co), f"{positions['count']} exported vertices for {len(co)}"
+
+
+@pytest.mark.parametrize("up, scene_axis", [("auto", 2), ("y", 2), ("z", 1)])
+def test_the_up_axis_turns_the_scene_and_the_json_stays_in_the_files_frame(tmp_path, up, scene_axis):
+    """A y-up OBJ (the format's convention) of a tube standing along the file's +y: with
+    --up auto or y it stands along Blender's +Z; --up z keeps the file's axes (the tube
+    lies along Blender's Y). The skeleton JSON is in the file's frame either way."""
+    import json
+
+    from slice_rig.core.pointio import read_scan
+    from slice_rig.core.skeleton import extract_skeleton
+    from slice_rig.pipeline import batch
+
+    tube = make_sample("tube", "clean", 3000).points[:, [0, 2, 1]] * [1, 1, -1]  # its axis along +y
+    path = tmp_path / "tube.obj"
+    path.write_text("".join(f"v {x:.6f} {y:.6f} {z:.6f}\n" for x, y, z in tube))
+    result = batch.rig_file(str(path), str(tmp_path), up=up)
+    assert result.error is None, result.error
+    scene = world_vertices(bpy.data.objects["tube"])
+    assert int(np.argmax(np.ptp(scene, axis=0))) == scene_axis
+    if scene_axis == 2:
+        assert scene[:, 2].min() > -0.01, "it stands up (+y of the file is +Z), not upside down"
+    nodes = np.array(json.loads((tmp_path / "tube.json").read_text())["nodes"])
+    direct = extract_skeleton(read_scan(path).points).nodes  # what `skeleton` writes
+    assert int(np.argmax(np.ptp(nodes, axis=0))) == 1, "the JSON runs along the file's y"
+    np.testing.assert_allclose(nodes.min(axis=0), direct.min(axis=0), atol=0.02)
+    np.testing.assert_allclose(nodes.max(axis=0), direct.max(axis=0), atol=0.02)
