@@ -260,9 +260,8 @@ def _expand_members(ptr: np.ndarray, idx: np.ndarray, voxel: np.ndarray, n_vox: 
     wide = np.int64 if max(total, len(voxel), n_slices) >= 2**31 - 1 else np.int32
     point_idx = _gather(v_slices.astype(wide), v_ptr[:-1], np.diff(v_ptr), voxel, point_ptr)
     # slice -> points: each slice takes the points of its voxels, voxel by voxel
-    per_member = vox_count[idx]
-    slice_ptr = np.concatenate([[0], np.cumsum(np.bincount(rows, weights=per_member, minlength=n_slices).astype(np.int64))])
-    member_ptr = np.concatenate([[0], np.cumsum(per_member)])
+    member_ptr = np.concatenate([[0], np.cumsum(vox_count[idx])])  # where each membership's points begin
+    slice_ptr = member_ptr[ptr]  # memberships are in slice order
     slice_idx = _gather(vp_points.astype(wide), vp_ptr[:-1], vox_count, idx, member_ptr)
     return point_ptr, point_idx, slice_ptr, slice_idx
 
