@@ -89,16 +89,16 @@ def read_scan(path, external: bool = False) -> Scan:
         raise _error(path, "it is a folder, not a point file.")
     if not stat.S_ISREG(info.st_mode):
         raise _error(path, "it is not a regular file (a pipe, a device or a socket); save the scan to a file first.")
-    if not external:
-        outside = external_files(path)
-        if outside:
-            raise _error(path, f"it refers to {outside[0]!r} outside its own folder"
-                               f"{f' (and {len(outside) - 1} more)' if len(outside) > 1 else ''}; "
-                               "move the files next to the scan, or allow it (--allow-external).")
     try:
         data = path.read_bytes()
     except OSError as ex:
         raise _error(path, f"{ex.strerror or ex}.") from None
+    if not external:
+        outside = external_files(path, data)
+        if outside:
+            raise _error(path, f"it refers to {outside[0]!r} outside its own folder"
+                               f"{f' (and {len(outside) - 1} more)' if len(outside) > 1 else ''}; "
+                               "move the files next to the scan, or allow it (--allow-external).")
     if not data or data.isspace():
         raise _error(path, "the file is empty.")
     kind = SUFFIXES.get(path.suffix.lower()) or _sniff(data)
@@ -631,24 +631,24 @@ def _read_stl_text(path, data: bytes) -> Scan:
 # other files a scan names --------------------------------------------------------------
 
 
-def external_files(path) -> list[str]:
-    """The files `path` refers to that lie outside its folder, as written in it: an OBJ's
-    `mtllib` libraries and the maps those name; a glTF's buffer and image URIs (data: URIs
-    are inside the file). Blender's importers would read them, and an exporter would
-    embed a texture into the output."""
+def external_files(path, data: bytes) -> list[str]:
+    """The files `path` (whose bytes are `data`) refers to that lie outside its folder, as
+    written in it: an OBJ's `mtllib` libraries and the maps those name; a glTF's buffer
+    and image URIs (data: URIs are inside the file). Blender's importers would read them,
+    and an exporter would embed a texture into the output."""
     path = Path(path)
     folder = path.parent.resolve()
     kind = SUFFIXES.get(path.suffix.lower())
     named: list[tuple[Path, str]] = []  # (the file that names it, the name as written)
     try:
         if kind == "OBJ":
-            for lib in _obj_words(path.read_bytes(), b"mtllib"):
+            for lib in _obj_words(data, b"mtllib"):
                 named.append((path, lib))
                 mtl = path.parent / lib
                 if folder in mtl.resolve().parents and mtl.is_file():
                     named += [(mtl, m) for m in _mtl_maps(mtl.read_bytes())]
         elif kind == "GLTF":
-            doc, _ = _gltf_document(path, path.read_bytes())
+            doc, _ = _gltf_document(path, data)
             from urllib.parse import unquote
 
             named += [(path, unquote(item["uri"])) for key in ("buffers", "images") for item in doc.get(key, [])
