@@ -129,18 +129,23 @@ def point_count(obj) -> int:
     return len(data.vertices) if obj.type == "MESH" else len(data.points)
 
 
+def _local_co(obj) -> np.ndarray:
+    """The object's own point coordinates (N,3) float32, as Blender stores them."""
+    n = point_count(obj)
+    co = np.empty(n * 3, dtype=np.float32)
+    if obj.type == "MESH":
+        obj.data.vertices.foreach_get("co", co)
+    else:
+        obj.data.attributes["position"].data.foreach_get("vector", co)
+    return co.reshape(n, 3)
+
+
 def read_points(obj) -> np.ndarray:
     """World-space points (N,3) float64 of a mesh / point cloud. Refuses coordinates whose
     float32 precision is coarser than the scan's sampling (vertices stored far from the
     object's origin: at 1e7 a float32 steps by 1)."""
-    data = obj.data
-    n = point_count(obj)
-    co = np.empty(n * 3, dtype=np.float32)
-    if obj.type == "MESH":
-        data.vertices.foreach_get("co", co)
-    else:
-        data.attributes["position"].data.foreach_get("vector", co)
-    co = co.reshape(n, 3)
+    co = _local_co(obj)
+    n = len(co)
     if n >= 2 and np.all(np.isfinite(co)):
         step = float(np.spacing(np.abs(co).max()))
         extent = float(np.ptp(co, axis=0).max())
@@ -158,13 +163,8 @@ def fingerprint(obj) -> str:
     vertex moved, different after any edit."""
     import zlib
 
-    n = point_count(obj)
-    co = np.empty(n * 3, dtype=np.float32)
-    if obj.type == "MESH":
-        obj.data.vertices.foreach_get("co", co)
-    else:
-        obj.data.attributes["position"].data.foreach_get("vector", co)
-    return f"{n}:{zlib.crc32(co.tobytes()):08x}"
+    co = _local_co(obj)
+    return f"{len(co)}:{zlib.crc32(co.tobytes()):08x}"
 
 
 def read_faces(obj) -> np.ndarray | None:

@@ -190,8 +190,8 @@ def _worker_command() -> list[str]:
 
 
 def _serve() -> int:
-    """A worker: one JSON task per stdin line ({"path", "out", "animate", "external"}), one
-    RESULT line back."""
+    """A worker: one JSON task per stdin line ({"path", "out", "animate", "external", "up"}),
+    one RESULT line back."""
     for line in sys.stdin:
         task = json.loads(line)
         result = rig_file(task["path"], task["out"], task["animate"], task["external"], task["up"])
@@ -253,7 +253,7 @@ class _Batch:
         self.tasks: queue.Queue[Path] = queue.Queue()
         for p in todo:
             self.tasks.put(p)
-        self.lock = threading.Lock()  # held while a file's set is moved into place or reported
+        self.lock = threading.Lock()  # held to move a file's set into place, report, start or kill a worker
         self.stopping = threading.Event()
         self.workers: list[_Worker] = []
         self.stages: set[Path] = set()
@@ -412,7 +412,9 @@ def add_arguments(parser) -> None:
                         help="files rigged at once in worker processes (default: the number of CPUs)")
     parser.add_argument("--animate", action="store_true",
                         help="give every rig the demo's 24-frame cycle (legs swing, tail wags)")
-    parser.add_argument("--up", choices=("auto", "x", "y", "z"), default="auto",
+    from .demo import UP_CHOICES  # numpy and core only: no bpy at parse time
+
+    parser.add_argument("--up", choices=UP_CHOICES, default="auto",
                         help="the scans' up axis, turned to Blender's +Z (auto: y for OBJ and glTF, the file's z "
                              "for PLY, STL, OFF and XYZ); the skeleton .json stays in the file's own frame")
     parser.add_argument("--allow-external", action="store_true",

@@ -154,7 +154,7 @@ def load_scan(bpy, path: str | None, n_points: int, external: bool = False, up: 
     bpy.context.view_layer.update()  # else view_layer.objects still lists the removed ones as None
     from mathutils import Matrix
 
-    turn = Matrix(np.block([[rotation, np.zeros((3, 1))], [np.zeros((1, 3)), np.ones((1, 1))]]).tolist())
+    turn = Matrix(rotation.tolist()).to_4x4()
     for o in meshes:
         world = o.matrix_world.copy()
         o.parent = None
