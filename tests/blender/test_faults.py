@@ -21,7 +21,7 @@ from mathutils import Vector
 from slice_rig.core.pointio import write_ply
 from slice_rig.core.samples import make_sample
 from slice_rig.pipeline import demo
-from test_operators import sample_object, select_only, snapshot, world_vertices
+from test_operators import refused, sample_object, select_only, world_vertices
 
 OUTPUTS = (".abc", ".blend", ".glb", ".json")
 
@@ -34,10 +34,7 @@ def test_linked_duplicates_are_refused_with_how_to_fix_and_nothing_changes(addon
     twin = obj.copy()  # Alt+D: a second object on the same mesh
     bpy.context.scene.collection.objects.link(twin)
     select_only(obj)
-    before = snapshot()
-    with pytest.raises(RuntimeError, match="shares its mesh .* Make Single User"):
-        bpy.ops.object.slice_rig_auto()
-    assert snapshot() == before
+    refused("auto", "shares its mesh .* Make Single User")
     twin.data = twin.data.copy()  # made single-user: now it rigs, and only this object gets weights
     assert bpy.ops.object.slice_rig_auto() == {"FINISHED"}
     assert len(obj.vertex_groups) > 0 and len(twin.vertex_groups) == 0
@@ -90,10 +87,7 @@ def test_a_far_scan_read_by_slice_rig_keeps_its_shape_and_vertices_that_lost_it_
     obj = bpy.data.objects.new("far_vertices", mesh)
     bpy.context.scene.collection.objects.link(obj)
     select_only(obj)
-    before = snapshot()
-    with pytest.raises(RuntimeError, match="single-precision coordinates step by 1.*lost their shape"):
-        bpy.ops.object.slice_rig_auto()
-    assert snapshot() == before
+    refused("auto", "single-precision coordinates step by 1.*lost their shape")
 
 
 def test_a_skeleton_gone_stale_after_editing_vertices_is_refused(addon):
@@ -101,10 +95,7 @@ def test_a_skeleton_gone_stale_after_editing_vertices_is_refused(addon):
     select_only(obj)
     assert bpy.ops.object.slice_rig_extract() == {"FINISHED"}
     obj.data.vertices[5].co += Vector((0.0, 0.0, 0.3))  # an edit that keeps the vertex count
-    before = snapshot()
-    with pytest.raises(RuntimeError, match="was edited since its skeleton was extracted"):
-        bpy.ops.object.slice_rig_build()
-    assert snapshot() == before
+    refused("build", "was edited since its skeleton was extracted")
     obj.data.vertices[5].co -= Vector((0.0, 0.0, 0.3))
     assert bpy.ops.object.slice_rig_build() == {"FINISHED"}
     obj.data.vertices[5].co += Vector((0.0, 0.0, 0.3))

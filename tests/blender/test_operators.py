@@ -93,6 +93,16 @@ def world_vertices(obj, evaluated: bool = False) -> np.ndarray:
     return co.reshape(-1, 3).astype(np.float64) @ m[:3, :3].T + m[:3, 3]
 
 
+def refused(op: str, match: str) -> str:
+    """Run bpy.ops.object.slice_rig_<op>(): it must refuse with an error matching `match`
+    and leave the scene exactly as it was. Returns the error text."""
+    before = snapshot()
+    with pytest.raises(RuntimeError, match=match) as info:
+        getattr(bpy.ops.object, f"slice_rig_{op}")()
+    assert snapshot() == before
+    return str(info.value)
+
+
 def vertex_weights(obj) -> np.ndarray:
     """(N,) sum of the weights in Slice Rig's groups per vertex (test-only per-vertex loop)."""
     ours = {obj.vertex_groups[g.name].index for g in obj.slice_rig.groups}
@@ -276,10 +286,7 @@ def test_point_cloud_object_extracts_and_builds_but_cannot_bind(addon):
     assert bpy.ops.object.slice_rig_extract() == {"FINISHED"}
     assert bpy.ops.object.slice_rig_build() == {"FINISHED"}
     assert len(obj.slice_rig.armature.data.bones) >= 2
-    before = snapshot()
-    with pytest.raises(RuntimeError, match="Convert > Mesh"):
-        bpy.ops.object.slice_rig_bind()
-    assert snapshot() == before
+    refused("bind", "Convert > Mesh")
 
 
 # ------------------------------------------------------------------------- bad inputs
@@ -321,22 +328,15 @@ def test_bad_scans_give_their_error_and_change_nothing(addon, points, message):
     obj = cloud_object(points, "bad")
     obj.vertex_groups.new(name="keep_me")
     select_only(obj)
-    before = snapshot()
     for op in ("extract", "auto"):
-        with pytest.raises(RuntimeError, match=message) as info:
-            getattr(bpy.ops.object, f"slice_rig_{op}")()
-        assert "'bad'" in str(info.value), "the message names the object"
-        assert snapshot() == before
+        assert "'bad'" in refused(op, message), "the message names the object"
 
 
 def test_one_bad_object_in_a_batch_stops_the_batch_before_anything_is_written(addon):
     good = sample_object("tube", 2000, "good")
     bad = cloud_object(np.zeros((0, 3)), "empty")
     select_only(good, bad)
-    before = snapshot()
-    with pytest.raises(RuntimeError, match="'empty'"):
-        bpy.ops.object.slice_rig_auto()
-    assert snapshot() == before
+    refused("auto", "'empty'")
 
 
 def test_a_users_vertex_group_named_like_a_bone_is_never_overwritten(addon):
@@ -346,10 +346,7 @@ def test_a_users_vertex_group_named_like_a_bone_is_never_overwritten(addon):
     bpy.ops.object.slice_rig_build()
     taken = next(b.name for b in obj.slice_rig.armature.data.bones if b.use_deform)
     obj.vertex_groups.new(name=taken).add([0], 0.25, "REPLACE")
-    before = snapshot()
-    with pytest.raises(RuntimeError, match=f"vertex group.*{taken}.*rename"):
-        bpy.ops.object.slice_rig_bind()
-    assert snapshot() == before
+    refused("bind", f"vertex group.*{taken}.*rename")
     assert obj.data.vertices[0].groups[0].weight == 0.25
 
 
@@ -361,10 +358,7 @@ def test_settings_the_extractor_rejects_are_reported_and_change_nothing(addon):
     obj = sample_object("tube", 2000)
     select_only(obj)
     bpy.context.scene.slice_rig.max_points = 10
-    before = snapshot()
-    with pytest.raises(RuntimeError, match="at least 2000 points"):
-        bpy.ops.object.slice_rig_auto()
-    assert snapshot() == before
+    refused("auto", "at least 2000 points")
 
 
 # ------------------------------------------------------------- background work, cancel
