@@ -7,8 +7,6 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
-import sys
 import threading
 import time
 
@@ -20,11 +18,7 @@ from slice_rig.core.params import SkeletonParams
 from slice_rig.core.pointio import read_scan, write_ply, write_skeleton_json
 from slice_rig.core.samples import make_sample
 from slice_rig.core.skeleton import extract_skeleton
-
-
-def _cli(*args, timeout=120) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "slice_rig", *map(str, args)], capture_output=True, text=True,
-                          timeout=timeout, env=dict(os.environ))
+from test_extractor import run_cli
 
 
 @pytest.fixture(scope="module")
@@ -165,7 +159,7 @@ def test_skeleton_never_overwrites_the_scan(tmp_path, tube):
     write_ply(scan, tube)
     before = scan.read_bytes()
     for out in (scan, tmp_path / "b.ply"):
-        run = _cli("skeleton", scan, out)
+        run = run_cli("skeleton", scan, out, timeout=120)
         assert run.returncode == 2 and "name it *.json" in run.stderr, run.stderr
     assert scan.read_bytes() == before and not (tmp_path / "b.ply").exists()
 
@@ -174,14 +168,14 @@ def test_bad_options_and_outputs_fail_before_the_scan_is_read(tmp_path, tube):
     scan = tmp_path / "a.ply"
     write_ply(scan, tube)
     start = time.perf_counter()
-    run = _cli("skeleton", scan, tmp_path / "a.json", "--thickness", "inf")
+    run = run_cli("skeleton", scan, tmp_path / "a.json", "--thickness", "inf", timeout=120)
     assert run.returncode == 2 and "thickness must be a finite number" in run.stderr
-    run = _cli("skeleton", scan, tmp_path / "no" / "such" / "a.json")
+    run = run_cli("skeleton", scan, tmp_path / "no" / "such" / "a.json", timeout=120)
     assert run.returncode == 2 and "does not exist" in run.stderr
     # checked before reading: a FIFO input would block a reader, the output error comes first
     fifo = tmp_path / "pipe.ply"
     os.mkfifo(fifo)
-    run = _cli("skeleton", fifo, tmp_path / "no" / "a.json")
+    run = run_cli("skeleton", fifo, tmp_path / "no" / "a.json", timeout=120)
     assert run.returncode == 2 and "does not exist" in run.stderr
     assert time.perf_counter() - start < 60  # generous: interpreter starts only, no extraction
 

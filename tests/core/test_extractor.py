@@ -283,20 +283,21 @@ def test_progress_fractions_increase_to_one(tube):
 # ------------------------------------------------------------------------------ the CLI
 
 
-def _run_cli(*args: str) -> subprocess.CompletedProcess:
+def run_cli(*args, timeout: float = 300) -> subprocess.CompletedProcess:
+    """`python -m slice_rig ARGS...` (paths welcome) with this process's slice_rig."""
     # The folder that holds the slice_rig package, as this process imported it.
     home = str(Path(slice_rig.core.__file__).parents[2])
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([home] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p])
-    return subprocess.run([sys.executable, "-m", "slice_rig", *args], env=env, capture_output=True,
-                          text=True, timeout=300)
+    return subprocess.run([sys.executable, "-m", "slice_rig", *map(str, args)], env=env, capture_output=True,
+                          text=True, timeout=timeout)
 
 
 def test_cli_skeleton_end_to_end(tmp_path):
     sample = make_sample("tube", "clean", 8000, seed=3)
     cloud, out = tmp_path / "in.ply", tmp_path / "out.json"
     write_ply(cloud, sample.points, sample.normals)
-    proc = _run_cli("skeleton", str(cloud), str(out), "--angle-step", "6")
+    proc = run_cli("skeleton", str(cloud), str(out), "--angle-step", "6")
     assert proc.returncode == 0, proc.stderr
     assert "8000 points" in proc.stderr and "nodes" in proc.stderr and "junctions" in proc.stderr, proc.stderr
     data = json.loads(out.read_text())
@@ -315,12 +316,12 @@ def test_cli_reports_bad_files(tmp_path):
     corrupt = tmp_path / "corrupt.ply"
     corrupt.write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 1000\n"
                         b"property float x\nproperty float y\nproperty float z\nend_header\n" + bytes(100))
-    proc = _run_cli("skeleton", str(corrupt), str(tmp_path / "out.json"))
+    proc = run_cli("skeleton", str(corrupt), str(tmp_path / "out.json"))
     assert proc.returncode == 2
     assert proc.stderr.startswith("error:") and "corrupt.ply" in proc.stderr and "truncated" in proc.stderr, proc.stderr
     assert not (tmp_path / "out.json").exists()
 
-    proc = _run_cli("skeleton", str(tmp_path / "missing.xyz"), str(tmp_path / "out.json"))
+    proc = run_cli("skeleton", str(tmp_path / "missing.xyz"), str(tmp_path / "out.json"))
     assert proc.returncode == 2 and proc.stderr.startswith("error:") and "missing.xyz" in proc.stderr
 
 
