@@ -19,8 +19,9 @@ scan). With several --seeds (the extractor's random subsets) every model is extr
 per seed and the table gives the median with the range (min-max), judged on the median:
 the extractor's discrete choices (seeds, merges, prunes) can move a model by 0.1 or more
 between seeds, so a change is judged on the spread, not on one draw. Seeds after the
-first write OUT/real/seed<S>/. The scorer needs scipy (`pip install scipy`); the data folder is never copied
-into the repository and the benchmark says so when it is missing.
+first write OUT/real/seed<S>/ (no pictures). The scorer needs scipy (`pip install scipy`);
+the data folder is never copied into the repository and the benchmark says so when it is
+missing.
 """
 
 from __future__ import annotations
@@ -81,8 +82,8 @@ MODELS = [
 ]
 
 
-def _extract(data: Path, out: Path, name: str, seed: int = 0) -> dict:
-    """Runs in a worker: read, extract, write the JSON and (seed 0) the picture."""
+def _extract(data: Path, out: Path, name: str, seed: int = 0, picture: bool = True) -> dict:
+    """Runs in a worker: read, extract, write the JSON and (with `picture`) the picture."""
     from ..core.errors import SliceRigError
     from ..core.pointio import read_scan, write_skeleton_json
     from ..core.skeleton import extract_skeleton
@@ -101,7 +102,7 @@ def _extract(data: Path, out: Path, name: str, seed: int = 0) -> dict:
     path = out / f"{Path(name).stem}.json"
     write_skeleton_json(path, sk)
     row["json"] = str(path)
-    if seed:
+    if not picture:
         return row
     try:
         from .render import scatter_png, view_frame
@@ -159,7 +160,7 @@ def run(data: Path, out: Path, only: list[str] | None, jobs: int, seeds: list[in
     work = [(name, seed) for seed in seeds for name in names]
     with ProcessPoolExecutor(max_workers=jobs) as pool:
         results = list(pool.map(_extract, [data] * len(work), [folders[s] for _, s in work], [n for n, _ in work],
-                                [s for _, s in work]))
+                                [s for _, s in work], [s == seeds[0] for _, s in work]))
     by_seed = {seed: {} for seed in seeds}
     for (name, seed), row in zip(work, results):
         by_seed[seed][name] = row
