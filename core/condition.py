@@ -28,6 +28,7 @@ import numpy as np
 from .errors import SliceRigError
 from .levels import sample_spacing
 from .neighbours import Grid
+from .sampling import voxel_grid
 
 MERGE = 1e-6  # points closer than this share of the diagonal are one point
 SAMPLES_PER_EDGE = 3.0  # surface samples per typical (median) mesh edge length
@@ -106,12 +107,7 @@ def _isolated(points: np.ndarray, gap: float) -> tuple[np.ndarray, int]:
     """Which points to keep and how many were isolated: fewer than OUTLIER_K others in the
     block of 3 x 3 x 3 cells of OUTLIER spacings (`gap`) around their own. Counted per
     cell over sorted cell keys, so a million points cost a few vectorised passes."""
-    lo, cell = points.min(axis=0), OUTLIER * gap
-    dims = np.floor((points.max(axis=0) - lo) / cell).astype(np.int64) + 3
-    key = np.zeros(len(points), np.int64)
-    for axis in range(3):  # column by column, as in _merge
-        key *= dims[axis]
-        key += np.floor((points[:, axis] - lo[axis]) / cell).astype(np.int64) + 1
+    key, dims = voxel_grid(points, OUTLIER * gap, pad=1)  # a margin for the neighbouring cells
     cells, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
     cell_ijk = np.stack([cells // (dims[1] * dims[2]), cells // dims[2] % dims[1], cells % dims[2]], axis=1)
     around = np.zeros(len(cells), np.int64)

@@ -5,10 +5,22 @@ from __future__ import annotations
 import numpy as np
 
 
+def voxel_grid(points: np.ndarray, cell: float, pad: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """The key of every point's cubic cell of size `cell` and the grid's cells per axis.
+    With `pad`, the grid has `pad` empty cells on every side, so the keys of cells up to
+    `pad` away from an occupied one are valid too. Built column by column: no (N,3)
+    temporaries at millions of points."""
+    lo = points.min(axis=0)
+    dims = np.floor((points.max(axis=0) - lo) / cell).astype(np.int64) + 1 + 2 * pad
+    key = np.zeros(len(points), np.int64)
+    for axis in range(3):
+        key *= dims[axis]
+        key += np.floor((points[:, axis] - lo[axis]) / cell).astype(np.int64) + pad
+    return key, dims
+
+
 def voxel_keys(points: np.ndarray, cell: float) -> np.ndarray:
-    ijk = np.floor((points - points.min(axis=0)) / cell).astype(np.int64)
-    dims = ijk.max(axis=0) + 1
-    return (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+    return voxel_grid(points, cell)[0]
 
 
 def voxel_reps(points: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray]:
