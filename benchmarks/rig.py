@@ -4,10 +4,13 @@
     python -m slice_rig.benchmarks.rig [--points 100000] [--repeats 3]
 
 The clean quadruped sample as a vertex-only mesh. Measured, median of --repeats runs:
-- Rig Selected (`object.slice_rig_auto`: extraction + armature + weights + vertex groups)
-  against the target of 8 s;
-- Bind (`object.slice_rig_bind`: weights from the stored slices + writing the vertex
-  groups and the modifier) against the target of 3 s.
+- Rig Selected (`object.slice_rig_auto`: extraction + armature + weights + vertex groups,
+  and the skin surface with its weights) against the target of 8 s;
+- Bind of the points alone (`object.slice_rig_bind` with Skin Surface off: weights from
+  the stored slices + writing the vertex groups and the modifier), target 3 s;
+- what binding the skin surface adds to that Bind (Bind again, the skin kept: its
+  weights and vertex groups too), target 1 s;
+- the skin surface itself (core.surface.skin_surface on the points), target 2 s.
 Prints a Markdown table with the ratios to the targets.
 """
 
@@ -19,7 +22,9 @@ import sys
 import time
 
 
-TARGETS = {"Rig Selected (end to end)": 8.0, "Bind (weights + vertex groups)": 3.0}
+RIG, BIND, SKIN_BIND, SURFACE = ("Rig Selected (end to end, with the skin surface)", "Bind (points: weights + vertex groups)",
+                                 "Binding the skin surface too (added to Bind)", "Skin surface (core, from the points)")
+TARGETS = {RIG: 8.0, BIND: 3.0, SKIN_BIND: 1.0, SURFACE: 2.0}
 
 
 def _timed(op) -> float:
@@ -41,6 +46,8 @@ def main(argv: list[str] | None = None) -> int:
 
     from .. import register, unregister
     from ..core.samples import quadruped_cloud
+    from ..core.surface import skin_surface
+    from ..operators import blender_io
     from ..pipeline.demo import link_cloud, select
 
     points = quadruped_cloud(args.points).points
@@ -50,9 +57,18 @@ def main(argv: list[str] | None = None) -> int:
         obj = link_cloud(bpy, "quadruped", points)
         select(bpy, [obj])
         times = {name: [] for name in TARGETS}
+        settings = bpy.context.scene.slice_rig
         for _ in range(args.repeats):
-            times["Rig Selected (end to end)"].append(_timed(bpy.ops.object.slice_rig_auto))
-            times["Bind (weights + vertex groups)"].append(_timed(bpy.ops.object.slice_rig_bind))
+            settings.skin_surface = True
+            times[RIG].append(_timed(bpy.ops.object.slice_rig_auto))
+            with_skin = _timed(bpy.ops.object.slice_rig_bind)  # keeps the skin, weights it again
+            blender_io.remove_skin(obj)
+            settings.skin_surface = False
+            times[BIND].append(_timed(bpy.ops.object.slice_rig_bind))
+            times[SKIN_BIND].append(with_skin - times[BIND][-1])
+            start = time.perf_counter()
+            skin_surface(points)
+            times[SURFACE].append(time.perf_counter() - start)
         bones = len(obj.slice_rig.armature.data.bones)
     finally:
         unregister()

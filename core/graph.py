@@ -90,6 +90,28 @@ def shared_point_edges(node_of_slice: np.ndarray, member_ptr: np.ndarray, member
 # ----------------------------------------------------------------------------- tree
 
 
+def component_labels(n: int, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Connected-component label (the least index reached) of each of n items over the
+    edges (u, v): min-label spreading with pointer jumping, a few vectorised rounds."""
+    lab = np.arange(n)
+    if not len(u):
+        return lab
+    while True:
+        low = np.minimum(lab[u], lab[v])
+        new = lab.copy()
+        np.minimum.at(new, u, low)
+        np.minimum.at(new, v, low)
+        new = new[new]  # jump: a label's own label
+        while True:
+            jumped = new[new]
+            if np.array_equal(jumped, new):
+                break
+            new = jumped
+        if np.array_equal(new, lab):
+            return lab
+        lab = new
+
+
 def minimum_spanning_forest(pos: np.ndarray, edges: np.ndarray, keep_first: int = 0,
                             weight: np.ndarray | None = None) -> np.ndarray:
     """Kruskal over the candidate edges (weights: Euclidean lengths unless given): one tree

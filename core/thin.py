@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .graph import _adjacency, minimum_spanning_forest, node_axes, prune_twigs
+from .graph import _adjacency, component_labels, minimum_spanning_forest, node_axes, prune_twigs
 from .neighbours import Grid, run_positions
 
 BAND = 2.0  # band width of the geodesic distance, in level-0 spacings
@@ -46,28 +46,6 @@ class ThinParts:
     attach: np.ndarray  # (A,2) (new node, node of the slice skeleton) joins
     member_ptr: np.ndarray  # (T+1,) level-0 points of each piece, CSR
     member_idx: np.ndarray
-
-
-def _labels(n: int, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Connected-component label (the least index reached) of each of n items over the
-    edges (u, v): min-label spreading with pointer jumping, a few vectorised rounds."""
-    lab = np.arange(n)
-    if not len(u):
-        return lab
-    while True:
-        low = np.minimum(lab[u], lab[v])
-        new = lab.copy()
-        np.minimum.at(new, u, low)
-        np.minimum.at(new, v, low)
-        new = new[new]  # jump: a label's own label
-        while True:
-            jumped = new[new]
-            if np.array_equal(jumped, new):
-                break
-            new = jumped
-        if np.array_equal(new, lab):
-            return lab
-        lab = new
 
 
 def _geodesic(n: int, u: np.ndarray, v: np.ndarray, w: np.ndarray, source: np.ndarray) -> np.ndarray:
@@ -100,7 +78,7 @@ def _graph(points: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray, 
     u = np.repeat(np.arange(len(points)), idx.shape[1] - 1)
     v, w = idx[:, 1:].ravel(), dist[:, 1:].ravel()
     for _ in range(2):
-        lab = _labels(len(points), u, v)
+        lab = component_labels(len(points), u, v)
         size = np.bincount(lab, minlength=len(points))
         small = np.flatnonzero(size[lab] < size.max())
         if not len(small):
@@ -157,7 +135,7 @@ def follow_thin(points: np.ndarray, spacing: float, far: np.ndarray, nodes: np.n
     u, v, w = local[gu[inner]], local[gv[inner]], gw[inner]
     border = np.zeros(len(ids), bool)
     border[local[gu[far[gu] & ~far[gv]]]] = True
-    part = _labels(len(ids), u, v)
+    part = component_labels(len(ids), u, v)
     # a part that touches no covered point starts at one of its ends: the point farthest
     # (geodesically) from any of its points
     roots = border.copy()
@@ -174,7 +152,7 @@ def follow_thin(points: np.ndarray, spacing: float, far: np.ndarray, nodes: np.n
     band = np.floor(dist / (BAND * spacing)).astype(np.int64)
     # pieces: connected within one band
     same = band[u] == band[v]
-    _, piece = np.unique(_labels(len(ids), u[same], v[same]), return_inverse=True)
+    _, piece = np.unique(component_labels(len(ids), u[same], v[same]), return_inverse=True)
     piece = piece.ravel()
     n_pieces = int(piece.max()) + 1
     count = np.bincount(piece, minlength=n_pieces)

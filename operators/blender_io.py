@@ -87,25 +87,27 @@ def source_of(obj):
     """The scan an object belongs to: itself, or the source of our armature / preview
     (an orphan stands for itself)."""
     state = obj.slice_rig
-    if state.role in {"ARMATURE", "SKELETON"} and not is_orphan(obj):
+    if state.role in {"ARMATURE", "SKELETON", "SKIN"} and not is_orphan(obj):
         return state.source
     return obj
 
 
 def is_orphan(obj) -> bool:
-    """Our armature or skeleton preview whose scan is gone (deleted, or in no scene)."""
+    """Our armature, skeleton preview or skin whose scan is gone (deleted, or in no scene)."""
     state = obj.slice_rig
-    return state.role in {"ARMATURE", "SKELETON"} and (state.source is None or not state.source.users_scene)
+    return state.role in {"ARMATURE", "SKELETON", "SKIN"} and (state.source is None or not state.source.users_scene)
 
 
 def remove_orphan(obj) -> None:
-    """Delete an orphaned armature or preview (and its data, once nothing else uses it)."""
+    """Delete an orphaned armature, preview or skin (and its data, once nothing else uses it)."""
     src = obj.slice_rig.source
     if src is not None:
         if src.slice_rig.armature == obj:
             src.slice_rig.armature = None
         if src.slice_rig.skeleton == obj:
             src.slice_rig.skeleton = None
+        if src.slice_rig.skin == obj:
+            src.slice_rig.skin = None
     data = obj.data
     store = bpy.data.armatures if obj.type == "ARMATURE" else bpy.data.meshes
     bpy.data.objects.remove(obj)
@@ -316,6 +318,66 @@ def remove_preview(obj) -> None:
         if mesh is not None and mesh.users == 0:
             bpy.data.meshes.remove(mesh)
     obj.slice_rig.skeleton = None
+
+
+# ------------------------------------------------------------------------ skin surface
+
+
+def wants_skin(obj, settings) -> bool:
+    """A skin surface is made for a mesh without faces (a point scan) when the setting is on."""
+    return bool(settings.skin_surface) and obj.type == "MESH" and not len(obj.data.polygons)
+
+
+def our_skin(obj):
+    skin = obj.slice_rig.skin
+    if skin is not None and skin.slice_rig.role == "SKIN" and skin.slice_rig.source == obj:
+        return skin
+    return None
+
+
+def read_skin(skin) -> np.ndarray:
+    """World-space vertices of a skin surface (its original data, not the deformed)."""
+    return _apply(world_matrix(skin), _local_co(skin).astype(np.float64))
+
+
+def write_skin(context, obj, vertices: np.ndarray, tris: np.ndarray):
+    """The closed surface (world-space vertices, outward triangles) of point scan `obj` as
+    a mesh object beside it, with the scan's parent and transform, smooth-shaded; it
+    replaces an earlier one. Bind it with `write_weights` after the scan."""
+    remove_skin(obj)
+    name = f"{obj.name}_skin"
+    mesh = bpy.data.meshes.new(name)
+    local = _apply(np.linalg.inv(world_matrix(obj)), np.asarray(vertices, np.float64))
+    mesh.vertices.add(len(local))
+    mesh.vertices.foreach_set("co", local.astype(np.float32).ravel())
+    mesh.loops.add(3 * len(tris))
+    mesh.loops.foreach_set("vertex_index", np.asarray(tris, np.int32).ravel())
+    mesh.polygons.add(len(tris))
+    mesh.polygons.foreach_set("loop_start", np.arange(0, 3 * len(tris), 3, dtype=np.int32))
+    mesh.polygons.foreach_set("loop_total", np.full(len(tris), 3, np.int32))
+    mesh.update()
+    mesh.shade_smooth()
+    skin = bpy.data.objects.new(name, mesh)
+    skin.slice_rig.role = "SKIN"
+    skin.slice_rig.source = obj
+    _link_visible(context, skin, obj)
+    skin.parent, skin.parent_type = obj.parent, obj.parent_type
+    if obj.parent_type == "BONE":
+        skin.parent_bone = obj.parent_bone
+    skin.matrix_parent_inverse = obj.matrix_parent_inverse.copy()
+    skin.matrix_basis = obj.matrix_basis.copy()
+    obj.slice_rig.skin = skin
+    return skin
+
+
+def remove_skin(obj) -> None:
+    skin = our_skin(obj)
+    if skin is not None:
+        mesh = skin.data
+        bpy.data.objects.remove(skin)
+        if mesh is not None and mesh.users == 0:
+            bpy.data.meshes.remove(mesh)
+    obj.slice_rig.skin = None
 
 
 # --------------------------------------------------------------------------- armature
@@ -584,6 +646,7 @@ def unparent(obj) -> None:
 
 def remove_all(obj) -> None:
     """Everything Slice Rig made for `obj`; the object and the user's data stay."""
+    remove_skin(obj)
     remove_weights(obj)
     remove_armature(obj)
     remove_preview(obj)

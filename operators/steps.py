@@ -17,6 +17,7 @@ import numpy as np
 from ..core.bones import Bones, skeleton_to_bones
 from ..core.errors import Cancelled, SliceRigError
 from ..core.skeleton import extract_skeleton
+from ..core.surface import skin_slices, skin_surface
 from ..core.weights import bind_weights
 from . import blender_io as io
 
@@ -121,6 +122,7 @@ class Outcome:
     junctions: int | None = None
     bones: int | None = None
     unweighted: int | None = None
+    skin: int | None = None  # vertices of the skin surface made over a point scan
     noisy: bool = False
     coverage: float | None = None  # share of the points within reach of the skeleton
     spacing: float | None = None  # the point spacing the slabs were sized from, scene units
@@ -142,6 +144,8 @@ class Outcome:
             parts.append(f"{self.bones} bones")
         if self.unweighted is not None:
             parts.append(f"{self.unweighted} unweighted points")
+        if self.skin is not None:
+            parts.append(f"skin surface of {self.skin} vertices")
         return f"{self.name}: " + ", ".join(parts) + f" in {self.seconds:.1f} s"
 
 
@@ -168,6 +172,39 @@ def _weights(name: str, points, stored, bones: Bones):
         raise _named(name, ex) from None
 
 
+@dataclass(eq=False)
+class _Skin:
+    """A point scan's skin surface (world space) and its weights."""
+
+    vertices: np.ndarray
+    tris: np.ndarray | None  # None: the skin exists already, only its weights are new
+    weights: object = None
+
+
+def _skin(name: str, points, stored, bones: Bones, vertices=None) -> _Skin:
+    """The skin surface over `points` (or the existing one's `vertices`), weighted through
+    the slices of each vertex's nearest point."""
+    tris = None
+    if vertices is None:
+        vertices, tris = skin_surface(points)
+    ptr, idx = skin_slices(vertices, points, stored.point_ptr, stored.point_idx)
+    try:
+        weights = bind_weights(vertices, ptr, idx, stored.slice_centre, stored.slice_radius, bones)
+    except SliceRigError as ex:
+        raise _named(name, ex) from None
+    return _Skin(vertices, tris, weights)
+
+
+def _write_skin(context, obj, arm, bones: Bones, skin: _Skin | None) -> None:
+    """The skin's mesh (when new) and weights; without one, an old skin goes."""
+    if skin is None:
+        io.remove_skin(obj)
+        return
+    target = io.write_skin(context, obj, skin.vertices, skin.tris) if skin.tris is not None else io.our_skin(obj)
+    io.write_weights(target, arm, bones, skin.weights.bone, skin.weights.weight,
+                     context.scene.slice_rig.preserve_volume)
+
+
 def _mark_source(obj, state: str) -> None:
     obj.slice_rig.role = "SOURCE"
     obj.slice_rig.state = state
@@ -190,6 +227,8 @@ class _Scan:
     skeleton: object = None
     bones: Bones | None = None
     weights: object = None
+    wants_skin: bool = False
+    skin: _Skin | None = None
 
 
 class Job:
@@ -212,7 +251,8 @@ class Job:
         self.scans = []
         for obj in objs:
             self.scans.append(_Scan(obj, obj.name, io.read_points(obj), io.read_faces(obj), io.world_matrix(obj),
-                                    io.fingerprint(obj), Outcome(obj.name)))
+                                    io.fingerprint(obj), Outcome(obj.name),
+                                    wants_skin=rig and io.wants_skin(obj, settings)))
         self.fraction = 0.0
 
     @property
@@ -246,6 +286,10 @@ class Job:
                 scan.bones = _bones(scan.name, sk.nodes, sk.edges, sk.radius, self.bone_length)
                 scan.weights = _weights(scan.name, scan.points, sk, scan.bones)
                 scan.out.bones, scan.out.unweighted = len(scan.bones.names), int(scan.weights.fallback)
+                if scan.wants_skin:
+                    part(0.95)
+                    scan.skin = _skin(scan.name, scan.points, sk, scan.bones)
+                    scan.out.skin = len(scan.skin.vertices)
             report((i + 1) / count)
 
     def _check_unchanged(self) -> None:
@@ -279,6 +323,7 @@ class Job:
                 arm = io.build_armature(context, obj, scan.bones)
                 io.write_weights(obj, arm, scan.bones, scan.weights.bone, scan.weights.weight,
                                  context.scene.slice_rig.preserve_volume)
+                _write_skin(context, obj, arm, scan.bones, scan.skin)
                 _mark_source(obj, "BOUND")
             else:
                 _mark_source(obj, "EXTRACTED" if io.our_armature(obj) is None else obj.slice_rig.state)
@@ -310,6 +355,7 @@ def build(context, objs, settings, progress: Progress):
         computed.append((obj, bones, out))
         progress.overall((i + 1) / len(objs))
     for obj, bones, out in computed:
+        io.remove_skin(obj)
         io.remove_weights(obj)
         io.build_armature(context, obj, bones)
         _mark_source(obj, "BUILT")
@@ -344,22 +390,31 @@ def bind(context, objs, progress: Progress, rebind: bool = False):
         points = io.read_points(obj)
         weights = _weights(obj.name, points, stored, bones)
         out.points, out.bones, out.unweighted = len(points), len(bones.names), int(weights.fallback)
-        computed.append((obj, arm, bones, weights, out))
+        # an existing skin keeps its surface (Rebind); a point scan gets one if the setting asks
+        old = io.our_skin(obj)
+        skin = None
+        if old is not None:
+            skin = _skin(obj.name, points, stored, bones, io.read_skin(old))
+        elif io.wants_skin(obj, context.scene.slice_rig):
+            skin = _skin(obj.name, points, stored, bones)
+        out.skin = None if skin is None else len(skin.vertices)
+        computed.append((obj, arm, bones, weights, skin, out))
         progress.overall((i + 1) / len(objs))
-    for obj, arm, bones, weights, out in computed:
+    for obj, arm, bones, weights, skin, out in computed:
         io.write_weights(obj, arm, bones, weights.bone, weights.weight, context.scene.slice_rig.preserve_volume)
+        _write_skin(context, obj, arm, bones, skin)
         _mark_source(obj, "BOUND")
         out.seconds = time.perf_counter() - out.started
-    return [c[4] for c in computed], warnings
+    return [c[5] for c in computed], warnings
 
 
 def remove(context, objs):
-    """Everything Slice Rig made for each object, and any orphaned armature or preview
-    selected (its scan deleted); returns (outcomes, warnings)."""
+    """Everything Slice Rig made for each object, and any orphaned armature, preview or
+    skin selected (its scan deleted); returns (outcomes, warnings)."""
     orphans = [o for o in objs if io.is_orphan(o)]
     outs = []
     for obj in orphans:
-        name, kind = obj.name, "armature" if obj.type == "ARMATURE" else "skeleton preview"
+        name, kind = obj.name, {"ARMATURE": "armature", "SKIN": "skin surface"}.get(obj.slice_rig.role, "skeleton preview")
         io.remove_orphan(obj)
         outs.append(Outcome(name, note=f"removed this orphaned {kind} (its scan is gone)"))
     objs = [o for o in objs if o not in orphans]
@@ -373,6 +428,8 @@ def remove(context, objs):
             made.append(f"{len(obj.slice_rig.groups)} vertex groups and the Armature modifier")
         if obj.slice_rig.skeleton is not None:
             made.append("the skeleton preview")
+        if io.our_skin(obj) is not None:
+            made.append(f"skin surface '{io.our_skin(obj).name}'")
         io.remove_all(obj)
         outs.append(Outcome(obj.name, note="removed " + (", ".join(made) or "the stored skeleton")))
     return outs, warnings

@@ -27,6 +27,9 @@ class VIEW3D_PT_slice_rig_main(bpy.types.Panel):
         row = layout.row()
         row.use_property_split = False  # a checkbox with its label beside it, at any sidebar width
         row.prop(settings, "preserve_volume")
+        row = layout.row()
+        row.use_property_split = False
+        row.prop(settings, "skin_surface")
 
         layout.operator("object.slice_rig_auto", icon="ARMATURE_DATA")
         col = layout.column(align=True)
@@ -39,7 +42,7 @@ class VIEW3D_PT_slice_rig_main(bpy.types.Panel):
         obj = context.active_object
         if obj is not None:
             state = obj.slice_rig
-            source = state.source if state.role in {"SKELETON", "ARMATURE"} and state.source else obj
+            source = state.source if state.role in {"SKELETON", "ARMATURE", "SKIN"} and state.source else obj
             box = layout.box()
             box.use_property_split = False
             row = box.row()
@@ -47,6 +50,8 @@ class VIEW3D_PT_slice_rig_main(bpy.types.Panel):
             row.label(text=source.slice_rig.bl_rna.properties["state"].enum_items[source.slice_rig.state].name)
             if source.slice_rig.armature is not None:
                 box.label(text=f"Armature: {source.slice_rig.armature.name}", icon="ARMATURE_DATA")
+            if source.slice_rig.skin is not None:
+                box.label(text=f"Skin: {source.slice_rig.skin.name}", icon="MESH_DATA")
 
 
 class VIEW3D_PT_slice_rig_advanced(bpy.types.Panel):

@@ -79,6 +79,12 @@ class SLICE_RIG_PG_settings(bpy.types.PropertyGroup):
                         "glTF, FBX and game engines skin linearly, so with it on an exported pose no longer "
                         "matches Blender's",
             default=False),
+        "skin_surface": BoolProperty(
+            name="Skin Surface",
+            description="For a scan without faces (a point cloud), also make a closed surface mesh over the points, "
+                        "bound to the same bones: glTF, FBX, game engines and web viewers skin triangles, not points. "
+                        "Exports use it; the points stay rigged too",
+            default=True),
         **_advanced(_DEFAULTS),
     }
 
@@ -114,6 +120,7 @@ class SLICE_RIG_PG_object(bpy.types.PropertyGroup):
             ("SOURCE", "Scan", "A scan or mesh that Slice Rig rigs"),
             ("SKELETON", "Skeleton Preview", "The skeleton preview of a scan"),
             ("ARMATURE", "Armature", "The armature Slice Rig built for a scan"),
+            ("SKIN", "Skin Surface", "The surface mesh Slice Rig made over a point scan, bound to its armature"),
         ),
         default="NONE",
     )
@@ -133,6 +140,8 @@ class SLICE_RIG_PG_object(bpy.types.PropertyGroup):
                               description="The armature Slice Rig built for this object")
     skeleton: PointerProperty(name="Skeleton Preview", type=bpy.types.Object,
                               description="The skeleton preview object of this scan")
+    skin: PointerProperty(name="Skin Surface", type=bpy.types.Object,
+                          description="The surface mesh Slice Rig made over this point scan")
     modifier: StringProperty(name="Modifier", description="Name of the Armature modifier Slice Rig added")
     parented: BoolProperty(name="Parented", description="Slice Rig parented this object to its armature")
     groups: CollectionProperty(type=SLICE_RIG_PG_group, name="Vertex Groups",

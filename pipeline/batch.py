@@ -7,8 +7,11 @@
 INPUT are scan files or folders (a folder stands for every .ply .obj .stl .glb .gltf .off
 .xyz inside it, sorted by name). Each scan is rigged in an empty factory scene with the
 add-on registered (Rig Selected through bpy.ops, as in the demo) and written as
-DIR/<stem>.blend, DIR/<stem>.glb, DIR/<stem>.abc (Alembic point cache of the posed points)
-and DIR/<stem>.json (the skeleton: nodes, edges, radius). With --animate each rig also
+DIR/<stem>.blend, DIR/<stem>.glb, DIR/<stem>.abc (Alembic cache of the posed mesh) and
+DIR/<stem>.json (the skeleton: nodes, edges, radius). A point scan (no faces) gets a skin
+surface, a closed mesh over its points bound to the same bones, which the .glb and .abc
+carry (engines and web viewers skin triangles, not points); --points-only exports the
+points instead. With --animate each rig also
 gets the demo's 24-frame cycle (legs swing, tail wags), which the .glb, the .abc and the
 .blend carry. One line per file on stdout as it finishes (`[2/4] wolf.obj: 24 bones, 3257
 points, 5.1 s` or `FAILED wolf.obj: reason`); whatever Blender prints goes to stderr.
@@ -132,7 +135,8 @@ def _stdout_to_stderr():
 OUTPUTS = (".json", ".glb", ".abc", ".blend")  # one file's set, in the order it is moved into place
 
 
-def rig_file(path: str, out: str, animate: bool = False, external: bool = False, up: str = "auto") -> Result:
+def rig_file(path: str, out: str, animate: bool = False, external: bool = False, up: str = "auto",
+             points_only: bool = False) -> Result:
     """Rig one scan in an empty factory scene (its `up` axis turned to Blender's +Z) and
     write <stem>.json (the skeleton in the file's own frame, as `skeleton` writes it),
     .glb, .abc and .blend to the folder `out`. Never raises for a bad scan: the reason is
@@ -152,7 +156,7 @@ def rig_file(path: str, out: str, animate: bool = False, external: bool = False,
             from ..operators import blender_io
 
             obj = load_scan(bpy, path, 0, external=external, up=up)
-            arm = auto_rig(bpy, obj)
+            arm = auto_rig(bpy, obj, skin=not points_only)
             if animate:
                 walk_cycle(bpy, obj, arm)
             result.bones, result.points = len(arm.data.bones), len(obj.data.vertices)
@@ -190,11 +194,10 @@ def _worker_command() -> list[str]:
 
 
 def _serve() -> int:
-    """A worker: one JSON task per stdin line ({"path", "out", "animate", "external", "up"}),
-    one RESULT line back."""
+    """A worker: one JSON task per stdin line ({"path", "out"} and the options of
+    `rig_file`), one RESULT line back."""
     for line in sys.stdin:
-        task = json.loads(line)
-        result = rig_file(task["path"], task["out"], task["animate"], task["external"], task["up"])
+        result = rig_file(**json.loads(line))
         sys.stdout.write(RESULT + json.dumps(asdict(result)) + "\n")
         sys.stdout.flush()
     return 0
@@ -247,9 +250,9 @@ class _Worker:
 class _Batch:
     """The files of one run, their hidden staging folders in DIR and the workers."""
 
-    def __init__(self, todo: list[Path], out_dir: Path, animate: bool, external: bool, up: str, report):
+    def __init__(self, todo: list[Path], out_dir: Path, options: dict, report):
         self.out_dir, self.report = out_dir, report
-        self.animate, self.external, self.up = animate, external, up
+        self.options = options  # rig_file's keyword options
         self.tasks: queue.Queue[Path] = queue.Queue()
         for p in todo:
             self.tasks.put(p)
@@ -300,8 +303,7 @@ class _Batch:
                 with self.lock:
                     self.report(Result(str(p), error=f"cannot write into {self.out_dir}: {ex.strerror or ex}"))
                 continue
-            result = worker.rig({"path": str(p), "out": str(stage), "animate": self.animate,
-                                 "external": self.external, "up": self.up})
+            result = worker.rig({"path": str(p), "out": str(stage), **self.options})
             if result is None:  # crashed or killed (out of memory): this file fails, a new worker takes the next
                 result = Result(str(p), error=f"worker process failed (exit status {worker.died})")
             self._finish(p, stage, result)
@@ -375,7 +377,7 @@ def _sigterm_interrupts():
 
 
 def run(inputs, out, jobs: int | None = None, animate: bool = False, external: bool = False, up: str = "auto",
-        echo=print) -> int:
+        points_only: bool = False, echo=print) -> int:
     """Rig every scan of `inputs` into the folder `out`; 0 if all were rigged, else 1.
     KeyboardInterrupt (Ctrl-C, SIGTERM) propagates once the workers are gone."""
     jobs = (os.cpu_count() or 1) if jobs is None else jobs
@@ -399,7 +401,8 @@ def run(inputs, out, jobs: int | None = None, animate: bool = False, external: b
         report(Result(str(p), error=why))
     if todo:
         with _sigterm_interrupts():
-            _Batch(todo, out_dir, animate, external, up, report).run(min(jobs, len(todo)))
+            options = {"animate": animate, "external": external, "up": up, "points_only": points_only}
+            _Batch(todo, out_dir, options, report).run(min(jobs, len(todo)))
     return 1 if failed else 0
 
 
@@ -420,6 +423,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--allow-external", action="store_true",
                         help="let a scan read files it names outside its own folder (OBJ materials, glTF "
                              "buffers and textures; refused by default)")
+    parser.add_argument("--points-only", action="store_true",
+                        help="no skin surface for point scans: the .glb and .abc carry the points themselves "
+                             "(a glTF POINTS primitive, which engines and web viewers do not deform)")
 
 
 def script_main(argv: list[str]) -> int:
@@ -434,7 +440,7 @@ def script_main(argv: list[str]) -> int:
     args = parser.parse_args(argv)
     try:
         return run(args.inputs, args.out, jobs=args.jobs, animate=args.animate, external=args.allow_external,
-                   up=args.up)
+                   up=args.up, points_only=args.points_only)
     except SliceRigError as ex:
         print(f"error: {ex}", file=sys.stderr)
         return 2

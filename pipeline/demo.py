@@ -9,19 +9,21 @@ reader: a mesh with the file's faces, or vertex-only). The add-on is registered 
 through bpy.ops like a click in the sidebar, then legs swing and the tail wags over a
 24-frame cycle. Written to DIR (default ./out):
 
-- <name>.blend  the scene: scan, armature, skeleton preview, the action;
-- <name>.glb    glTF binary with the skinned scan and the animation. A vertex-only
-                mesh has no triangles, so it is exported with the exporter's "Loose
-                Points" option (use_mesh_vertices): a POINTS primitive with joints and
-                weights, which Blender's importer reads back as a vertex-only mesh;
-- <name>.abc    Alembic point cache: the deformed points at every frame of the cycle,
-                the rig baked in, for tools that take no skinned glTF points;
-- rest.png, posed.png  Workbench renders with an auto-framed camera. Loose vertices do
-                not render, so a vertex-only scan gets a display-only Geometry Nodes
-                modifier after the Armature modifier ("Mesh to Points", small spheres);
-                it is in the .blend too (the cloud is visible there) but not in the glTF
-                (written before it is added: the glTF exporter drops the skin of a mesh
-                with a Geometry Nodes modifier, so remove it before exporting yourself).
+- <name>.blend  the scene: scan, armature, skeleton preview, the action; a point scan
+                (no faces) also has its skin surface, a closed mesh over the points bound
+                to the same bones (Rig Selected's "Skin Surface");
+- <name>.glb    glTF binary with the skinned mesh and the animation: the scan's own mesh,
+                or a point scan's skin surface (engines and web viewers skin triangles,
+                never points). With --points-only a point scan has no skin and goes out
+                with the exporter's "Loose Points" option: a skinned POINTS primitive
+                that Blender reads back but three.js and the engines do not deform;
+- <name>.abc    Alembic cache of the same mesh as posed at every frame of the cycle, the
+                rig baked in, for tools that take no skinned glTF;
+- rest.png, posed.png  Workbench renders with an auto-framed camera. With --points-only
+                the loose vertices would not render, so the scan gets a display-only
+                Geometry Nodes modifier ("Mesh to Points", small spheres) after the
+                exports, which stays in the .blend (remove it before exporting the
+                points yourself: the glTF exporter drops the skin of such a mesh).
 """
 
 from __future__ import annotations
@@ -57,6 +59,8 @@ def parse(argv) -> argparse.Namespace:
                          "the file's z for PLY, STL, OFF, XYZ)")
     ap.add_argument("--resolution", default="960x720", help="preview image size, WIDTHxHEIGHT")
     ap.add_argument("--no-render", action="store_true", help="skip the preview images")
+    ap.add_argument("--points-only", action="store_true",
+                    help="no skin surface for a point scan: export its points (a glTF POINTS primitive)")
     return ap.parse_args(argv)
 
 
@@ -217,8 +221,10 @@ def addon_session(bpy):
         unregister()
 
 
-def auto_rig(bpy, obj):
-    """Rig Selected on `obj` through bpy.ops, like the sidebar button; returns the armature."""
+def auto_rig(bpy, obj, skin: bool = True):
+    """Rig Selected on `obj` through bpy.ops, like the sidebar button (with `skin`, a point
+    scan also gets its skin surface); returns the armature."""
+    bpy.context.scene.slice_rig.skin_surface = skin
     select(bpy, [obj])
     result = bpy.ops.object.slice_rig_auto()
     if result != {"FINISHED"}:
@@ -226,22 +232,29 @@ def auto_rig(bpy, obj):
     return obj.slice_rig.armature
 
 
+def exported(obj):
+    """What the exports carry for a scan: its skin surface if it has one, else itself."""
+    return obj.slice_rig.skin or obj
+
+
 def export_glb(bpy, obj, arm, path: Path) -> None:
-    """glTF binary of the skinned scan (and its animation, if any). A vertex-only mesh goes
-    out as a skinned POINTS primitive ("Loose Points"). Call it before adding a Geometry
-    Nodes modifier: the exporter drops the skin of such a mesh."""
-    select(bpy, [obj, arm])
+    """glTF binary of the skinned scan (and its animation, if any): its skin surface, or a
+    vertex-only mesh as a skinned POINTS primitive ("Loose Points"). Call it before adding
+    a Geometry Nodes modifier: the exporter drops the skin of such a mesh."""
+    mesh = exported(obj)
+    select(bpy, [mesh, arm])
     bpy.ops.export_scene.gltf(filepath=str(path), export_format="GLB", use_selection=True,
-                              use_mesh_vertices=len(obj.data.polygons) == 0, export_animations=True)
+                              use_mesh_vertices=len(mesh.data.polygons) == 0, export_animations=True)
 
 
 def export_abc(bpy, obj, path: Path) -> None:
-    """Alembic point cache of the scan as posed: its deformed points at every frame of the
-    scene's range when the armature is animated, else the current frame only. The rig is
-    baked in, so any tool that reads Alembic (Houdini, Maya, Nuke, Unreal, Blender's
-    Mesh Sequence Cache) plays the motion back; a vertex-only cloud stays points. Call it
-    before adding a Geometry Nodes display modifier (it would be baked in too)."""
-    select(bpy, [obj])
+    """Alembic cache of the scan as posed (its skin surface, if it has one): the deformed
+    mesh at every frame of the scene's range when the armature is animated, else the
+    current frame only. The rig is baked in, so any tool that reads Alembic (Houdini,
+    Maya, Nuke, Unreal, Blender's Mesh Sequence Cache) plays the motion back; a vertex-only
+    cloud stays points. Call it before adding a Geometry Nodes display modifier (it would
+    be baked in too)."""
+    select(bpy, [exported(obj)])
     scene = bpy.context.scene
     arm = obj.slice_rig.armature
     animated = arm is not None and arm.animation_data is not None and arm.animation_data.action is not None
@@ -417,7 +430,7 @@ def run(args) -> Path:
     vertex_only = len(obj.data.polygons) == 0
     print(f"scan: {name}, {n} points{' (vertex-only)' if vertex_only else ''}", flush=True)
 
-    arm = auto_rig(bpy, obj)
+    arm = auto_rig(bpy, obj, skin=not args.points_only)
     posed = animate(bpy, obj, arm)
     print(f"rigged in {time.perf_counter() - start:.1f} s: {len(arm.data.bones)} bones; "
           f"legs {', '.join(posed['legs']) or 'none found'}; "
@@ -431,7 +444,8 @@ def run(args) -> Path:
     export_glb(bpy, obj, arm, glb)
     export_abc(bpy, obj, abc)
     points = world_points(obj)
-    if vertex_only:
+    shown = exported(obj)
+    if not len(shown.data.polygons):
         show_points(bpy, obj, 0.8 * spacing(points))
     blend = out / f"{name}.blend"
     save_blend(bpy, blend)
@@ -439,7 +453,7 @@ def run(args) -> Path:
 
     if not args.no_render:
         width, height = (int(v) for v in args.resolution.lower().split("x"))
-        setup_render(bpy, obj, width, height)
+        setup_render(bpy, shown, width, height)
         frame_camera(bpy, points, width / height)
         for png, pose in ((out / "rest.png", "REST"), (out / "posed.png", "POSE")):
             arm.data.pose_position = pose

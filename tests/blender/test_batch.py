@@ -93,7 +93,7 @@ def test_the_blender_script_route_with_workers_and_an_animated_point_cache(scans
     bpy module's interpreter does, which takes the same bootstrap and worker processes."""
     out = tmp_path / "out"
     run = subprocess.run([sys.executable, str(SCRIPT), "--", str(scans / "tube.ply"), str(scans / "y_branch.ply"),
-                          "--out", str(out), "--jobs", "2", "--animate"],
+                          "--out", str(out), "--jobs", "2", "--animate", "--points-only"],
                          capture_output=True, text=True, timeout=180, env=dict(os.environ))
     assert run.returncode == 0, run.stdout + run.stderr
     assert sorted(ln.split("] ")[1].split(":")[0] for ln in run.stdout.splitlines()) == ["tube.ply", "y_branch.ply"]
@@ -103,9 +103,32 @@ def test_the_blender_script_route_with_workers_and_an_animated_point_cache(scans
     assert moved.max() > 0.05 and np.median(moved) < moved.max(), "the cycle moves the limbs, not everything"
 
 
-def test_without_animation_the_point_cache_is_the_rest_pose(scans, tmp_path):
+def test_a_point_scan_goes_out_as_its_closed_skin_surface(scans, tmp_path):
+    """By default the .glb and .abc of a point scan carry its skin surface (triangles,
+    which engines skin), bound to the same bones; the .blend keeps the points rigged too."""
+    import struct
+
+    from slice_rig.core.surface import boundary_edges
+
     out = tmp_path / "out"
     assert _rig(scans / "tube.ply", "--out", out, "--jobs", 1).returncode == 0
+    data = (out / "tube.glb").read_bytes()
+    gltf = json.loads(data[20:20 + struct.unpack("<I", data[12:16])[0]])
+    prim = gltf["meshes"][0]["primitives"][0]
+    assert prim.get("mode", 4) == 4 and "JOINTS_0" in prim["attributes"]
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.wm.alembic_import(filepath=str(out / "tube.abc"))
+    (obj,) = [o for o in bpy.context.scene.objects if o.type == "MESH"]
+    mesh = obj.data
+    mesh.calc_loop_triangles()
+    tris = np.empty(len(mesh.loop_triangles) * 3, np.int32)
+    mesh.loop_triangles.foreach_get("vertices", tris)
+    assert len(tris) and boundary_edges(tris.reshape(-1, 3)) == 0, "the cache holds the closed skin"
+
+
+def test_without_animation_the_point_cache_is_the_rest_pose(scans, tmp_path):
+    out = tmp_path / "out"
+    assert _rig(scans / "tube.ply", "--out", out, "--jobs", 1, "--points-only").returncode == 0
     (rest,) = _alembic_frames(out / "tube.abc", (1,))
     sample = make_sample("tube", "clean", 4000).points
     assert np.abs(np.sort(rest, axis=0) - np.sort(sample, axis=0)).max() < 1e-4

@@ -104,17 +104,16 @@ def test_a_skeleton_gone_stale_after_editing_vertices_is_refused(addon):
     assert len(obj.vertex_groups) == 0
 
 
-def test_an_orphaned_armature_can_be_removed(addon):
+def test_an_orphaned_armature_preview_and_skin_can_be_removed(addon):
     obj = sample_object("tube", 2000)
     select_only(obj)
     assert bpy.ops.object.slice_rig_auto() == {"FINISHED"}
-    arm, preview = obj.slice_rig.armature, obj.slice_rig.skeleton
-    arm_name, preview_name = arm.name, preview.name
+    names = [obj.slice_rig.armature.name, obj.slice_rig.skeleton.name, obj.slice_rig.skin.name]
     bpy.data.objects.remove(obj)  # the scan is deleted; its rig stays behind
     bpy.context.view_layer.update()
-    select_only(bpy.data.objects[arm_name], bpy.data.objects[preview_name])
+    select_only(*(bpy.data.objects[n] for n in names))
     assert bpy.ops.object.slice_rig_remove() == {"FINISHED"}
-    assert arm_name not in bpy.data.objects and preview_name not in bpy.data.objects
+    assert not any(n in bpy.data.objects for n in names)
 
 
 def test_the_panels_own_angle_step_limit_is_accepted(addon):

@@ -426,7 +426,7 @@ def test_the_demo_writes_a_posed_animated_quadruped(tmp_path):
     data = (out / "quadruped.glb").read_bytes()
     gltf = json.loads(data[20:20 + struct.unpack("<I", data[12:16])[0]])
     assert len(gltf["skins"]) == 1 and len(gltf["skins"][0]["joints"]) >= 6
-    assert gltf["meshes"][0]["primitives"][0]["mode"] == 0, "the cloud as loose points"
+    assert gltf["meshes"][0]["primitives"][0].get("mode", 4) == 4, "the cloud's skin surface, as triangles"
     assert gltf.get("animations"), "the walk cycle is in the glTF"
     # one loop of exactly 1 s from t = 0, its last pose its first: played modulo its length
     # (as engines and three.js loop), no pose is held or shown twice

@@ -15,14 +15,15 @@ from slice_rig.core.params import SkeletonParams
 from slice_rig.core.pointio import read_scan
 from slice_rig.core.samples import make_sample
 from slice_rig.core.skeleton import extract_skeleton
-from slice_rig.core.thin import _geodesic, _labels
+from slice_rig.core.graph import component_labels
+from slice_rig.core.thin import _geodesic
 
 DATA = Path(__file__).resolve().parents[3] / "shared" / "data"
 needs_data = pytest.mark.skipif(not DATA.is_dir(), reason=f"{DATA} not found (third-party shapes, never in the repo)")
 
 
 def _parts(n: int, edges: np.ndarray) -> int:
-    lab = _labels(n, edges[:, 0], edges[:, 1])
+    lab = component_labels(n, edges[:, 0], edges[:, 1])
     return len(np.unique(lab[np.bincount(edges.ravel(), minlength=n) > 0]))
 
 
@@ -163,7 +164,7 @@ def test_geodesic_distance_follows_the_graph():
     u, v, w = np.array([0, 1, 2, 0]), np.array([1, 2, 3, 3]), np.array([1.0, 1.0, 1.0, 5.0])
     d = _geodesic(4, np.r_[u, v], np.r_[v, u], np.r_[w, w], np.array([0]))
     np.testing.assert_allclose(d, [0, 1, 2, 3])
-    np.testing.assert_array_equal(_labels(5, np.array([0, 3]), np.array([1, 4])), [0, 0, 2, 3, 3])
+    np.testing.assert_array_equal(component_labels(5, np.array([0, 3]), np.array([1, 4])), [0, 0, 2, 3, 3])
 
 
 # ---------------------------------------------------------------------------- real models
