@@ -6,6 +6,7 @@
 The clean quadruped sample as a vertex-only mesh. Measured, median of --repeats runs:
 - Rig Selected (`object.slice_rig_auto`: extraction + armature + weights + vertex groups,
   and the skin surface with its weights) against the target of 8 s;
+- the same with Skin Surface off (the points only), also against 8 s;
 - Bind of the points alone (`object.slice_rig_bind` with Skin Surface off: weights from
   the stored slices + writing the vertex groups and the modifier), target 3 s;
 - what binding the skin surface adds to that Bind (Bind again, the skin kept: its
@@ -22,9 +23,11 @@ import sys
 import time
 
 
-RIG, BIND, SKIN_BIND, SURFACE = ("Rig Selected (end to end, with the skin surface)", "Bind (points: weights + vertex groups)",
-                                 "Binding the skin surface too (added to Bind)", "Skin surface (core, from the points)")
-TARGETS = {RIG: 8.0, BIND: 3.0, SKIN_BIND: 1.0, SURFACE: 2.0}
+RIG, RIG_POINTS, BIND, SKIN_BIND, SURFACE = (
+    "Rig Selected (end to end, with the skin surface)", "Rig Selected, Skin Surface off",
+    "Bind (points: weights + vertex groups)", "Binding the skin surface too (added to Bind)",
+    "Skin surface (core, from the points)")
+TARGETS = {RIG: 8.0, RIG_POINTS: 8.0, BIND: 3.0, SKIN_BIND: 1.0, SURFACE: 2.0}
 
 
 def _timed(op) -> float:
@@ -66,6 +69,7 @@ def main(argv: list[str] | None = None) -> int:
             settings.skin_surface = False
             times[BIND].append(_timed(bpy.ops.object.slice_rig_bind))
             times[SKIN_BIND].append(with_skin - times[BIND][-1])
+            times[RIG_POINTS].append(_timed(bpy.ops.object.slice_rig_auto))
             start = time.perf_counter()
             skin_surface(points)
             times[SURFACE].append(time.perf_counter() - start)

@@ -80,8 +80,11 @@ def skeleton_to_bones(nodes: np.ndarray, edges: np.ndarray, radius: np.ndarray, 
     """Bones along a curve-skeleton forest (nodes (M,3), edges (E,2), radius (M,)).
 
     Each chain gets ceil(length / (bone_length * its mean radius)) bones, at least
-    `min_bones_per_chain`. With `root_bone`, every tree gets a non-deforming "root" bone
-    at its root joint, parent of the chains that start there.
+    `min_bones_per_chain`. With `root_bone`, every tree gets a non-deforming "root" bone,
+    parent of the chains that start at its root joint: on the ground (the scan's lowest
+    point, z up, see `_ground`) under that joint, lying along the body (the mirror plane's forward
+    axis, else the skeleton's longest horizontal extent), as engines and Rigify place
+    the root; exports carry it as the one bone that does not deform.
     """
     nodes, edges, radius = _check(nodes, edges, radius)
     if not (np.isfinite(bone_length) and bone_length > 0):
@@ -123,11 +126,15 @@ def skeleton_to_bones(nodes: np.ndarray, edges: np.ndarray, radius: np.ndarray, 
     out = _Out()
     root_index = [-1] * len(roots)
     if root_bone:
+        ground = _ground(nodes, edges, radius)
+        along = _along_ground(nodes, lateral if mirror is not None else None)
         for t, (pos, r) in enumerate(roots):
-            starts = [chains[c] for c in kept if chains[c].tree == t and chains[c].parent < 0]
-            tip = pos + _root_direction(starts, lateral if mirror is not None else None) * bone_length * r
-            root_index[t] = out.add(["root" if t == 0 else f"root_{t + 1}"], pos[None], tip[None], -1, -1,
-                                    _chain_z(pos[None], tip[None], refs), deform=False)
+            head = np.array([pos[0], pos[1], ground])
+            tree_nodes = np.concatenate([chains[c].points for c in range(len(chains)) if chains[c].tree == t])
+            sign = 1.0 if (tree_nodes.mean(axis=0) - pos) @ along >= 0 else -1.0  # towards the body's bulk
+            tail = head + sign * along * bone_length * r
+            root_index[t] = out.add(["root" if t == 0 else f"root_{t + 1}"], head[None], tail[None], -1, -1,
+                                    _chain_z(head[None], tail[None], (_UP, refs[0])), deform=False)
 
     last_bone = [-1] * len(chains)  # the bone a chain's children hang from
     for c, chain in enumerate(chains):
@@ -450,20 +457,28 @@ def _chain_names(chains, keep, side, pair) -> list[str]:
 # ----------------------------------------------------------------------------- rolls
 
 
-def _root_direction(starts: list[_Chain], lateral: np.ndarray | None) -> np.ndarray:
-    """World up, unless a chain leaves the root within 30 degrees of it; then the first
-    axis that is as far from them (down, then the horizontal ones). With a mirror plane
-    only axes in the plane qualify, so the root stays its own mirror image."""
-    dirs = np.array([_unit(_resample(c.points, 3)[1] - c.points[0]) for c in starts]).reshape(-1, 3)
-    eye = np.eye(3)
-    candidates = np.vstack([eye[2], -eye[2], eye[0], -eye[0], eye[1], -eye[1]])
+def _ground(nodes: np.ndarray, edges: np.ndarray, radius: np.ndarray) -> float:
+    """The height of the scan's lowest point, from the skeleton: the lowest point of the
+    round cross-section at each end of each edge (a tube lying flat reaches its radius
+    below its axis, a standing one ends at its end node)."""
+    d = nodes[edges[:, 1]] - nodes[edges[:, 0]]
+    flat = np.sqrt(np.clip(1.0 - (d[:, 2] / np.maximum(np.linalg.norm(d, axis=1), 1e-300)) ** 2, 0.0, 1.0))
+    low = np.minimum(nodes[edges[:, 0], 2] - radius[edges[:, 0]] * flat, nodes[edges[:, 1], 2] - radius[edges[:, 1]] * flat)
+    return float(low.min())
+
+
+def _along_ground(nodes: np.ndarray, lateral: np.ndarray | None) -> np.ndarray:
+    """A horizontal unit direction along the body: across the mirror plane's normal (the
+    body's forward axis), else the skeleton's widest horizontal principal axis."""
     if lateral is not None:
-        candidates = candidates[np.abs(candidates @ lateral) < 0.5]
-    if len(dirs) == 0:
-        return candidates[0].copy()
-    closest = np.max(dirs @ candidates.T, axis=0)  # cosine to the nearest chain, per axis
-    clear = np.flatnonzero(closest < np.cos(np.radians(30.0)))
-    return candidates[clear[0] if len(clear) else int(np.argmin(closest))].copy()
+        forward = np.cross(lateral, _UP)
+        if np.linalg.norm(forward) > 1e-6:
+            return _unit(forward)
+    flat = nodes[:, :2] - nodes[:, :2].mean(axis=0)
+    if len(flat) >= 2 and np.ptp(flat, axis=0).max() > 0:
+        axis = np.linalg.svd(flat, full_matrices=False)[2][0]
+        return _unit(np.array([axis[0], axis[1], 0.0]))
+    return np.array([1.0, 0.0, 0.0])
 
 
 def _chain_z(head: np.ndarray, tail: np.ndarray, refs: tuple[np.ndarray, ...], right: bool = False) -> np.ndarray:

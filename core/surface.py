@@ -16,8 +16,8 @@ Blender. The surface is built on a voxel grid (numpy only):
    on its nearest points' plane, and the few points still more than a spacing away (at
    the bottom of a crease the closing bridged) pull their nearest vertex onto them.
 
-Each surface vertex is then bound through the slices of its nearest scan point
-(`skin_slices`), with the same weights the points get.
+Each surface vertex is then bound as its nearest scan point is (`nearest_points`): the
+same slices, the same weights.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ import numpy as np
 
 from .graph import component_labels
 from .levels import sample_spacing
-from .neighbours import Grid, run_positions
+from .neighbours import Grid
 from .sampling import voxel_count
 
 CELL = 1.5  # voxel side in point spacings: a random sampling leaves few of them empty
@@ -56,18 +56,15 @@ def skin_surface(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     verts, tris = _surface_nets(_closed(solid))
     verts = origin + (_taubin(verts, tris, SMOOTH_PASSES) + 0.5) * cell
     verts = _onto_points(verts, tris, p, cell)
-    return _through_far_points(verts, p, spacing), tris
+    return _through_far_points(verts, p, spacing, cell), tris
 
 
-def skin_slices(vertices: np.ndarray, points: np.ndarray, point_ptr: np.ndarray,
-                point_idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The slices of every surface vertex (CSR ptr, idx): those of its nearest point."""
+def nearest_points(vertices: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """The nearest point of every surface vertex (V,): a vertex is bound as that point is,
+    through its slices (its weights; the two lie within a spacing or so of each other,
+    while weights change over a radius)."""
     spacing = sample_spacing(points, np.random.default_rng(0))
-    nearest = Grid(points, 2.0 * spacing).knn(np.asarray(vertices, np.float64), 1)[0][:, 0]
-    counts = np.diff(point_ptr)[nearest]
-    ptr = np.concatenate([[0], np.cumsum(counts)])
-    idx = point_idx[run_positions(point_ptr[nearest], counts)]
-    return ptr, idx
+    return Grid(points, 2.0 * spacing).knn(np.asarray(vertices, np.float64), 1)[0][:, 0]
 
 
 def boundary_edges(tris: np.ndarray) -> int:
@@ -213,11 +210,11 @@ def _onto_points(verts: np.ndarray, tris: np.ndarray, points: np.ndarray, cell: 
     return verts + np.clip(step, -REACH * cell, REACH * cell)[:, None] * normal
 
 
-def _through_far_points(verts: np.ndarray, points: np.ndarray, spacing: float) -> np.ndarray:
+def _through_far_points(verts: np.ndarray, points: np.ndarray, spacing: float, cell: float) -> np.ndarray:
     """Where the closing bridged a crease (a leg against the body), the points at its
     bottom stay under the surface: the nearest vertex of every point farther than one
     spacing from all of them is moved onto it (onto their mean, if several)."""
-    near, dist = Grid(verts, 2.0 * spacing).knn(points, 1)
+    near, dist = Grid(verts, cell).knn(points, 1)
     far = dist[:, 0] > spacing
     if not far.any():
         return verts

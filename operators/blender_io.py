@@ -108,6 +108,11 @@ def remove_orphan(obj) -> None:
             src.slice_rig.skeleton = None
         if src.slice_rig.skin == obj:
             src.slice_rig.skin = None
+    _delete(obj)
+
+
+def _delete(obj) -> None:
+    """Delete an object Slice Rig made, and its mesh or armature once nothing else uses it."""
     data = obj.data
     store = bpy.data.armatures if obj.type == "ARMATURE" else bpy.data.meshes
     bpy.data.objects.remove(obj)
@@ -313,10 +318,7 @@ def write_preview(context, obj, stored: Stored):
 def remove_preview(obj) -> None:
     preview = obj.slice_rig.skeleton
     if preview is not None and preview.slice_rig.role == "SKELETON" and preview.slice_rig.source == obj:
-        mesh = preview.data
-        bpy.data.objects.remove(preview)
-        if mesh is not None and mesh.users == 0:
-            bpy.data.meshes.remove(mesh)
+        _delete(preview)
     obj.slice_rig.skeleton = None
 
 
@@ -373,10 +375,7 @@ def write_skin(context, obj, vertices: np.ndarray, tris: np.ndarray):
 def remove_skin(obj) -> None:
     skin = our_skin(obj)
     if skin is not None:
-        mesh = skin.data
-        bpy.data.objects.remove(skin)
-        if mesh is not None and mesh.users == 0:
-            bpy.data.meshes.remove(mesh)
+        _delete(skin)
     obj.slice_rig.skin = None
 
 
@@ -528,10 +527,7 @@ def remove_armature(obj) -> None:
     arm = our_armature(obj)
     unparent(obj)
     if arm is not None:
-        data = arm.data
-        bpy.data.objects.remove(arm)
-        if data is not None and data.users == 0:
-            bpy.data.armatures.remove(data)
+        _delete(arm)
     obj.slice_rig.armature = None
 
 

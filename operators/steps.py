@@ -17,8 +17,8 @@ import numpy as np
 from ..core.bones import Bones, skeleton_to_bones
 from ..core.errors import Cancelled, SliceRigError
 from ..core.skeleton import extract_skeleton
-from ..core.surface import skin_slices, skin_surface
-from ..core.weights import bind_weights
+from ..core.surface import nearest_points, skin_surface
+from ..core.weights import Weights, bind_weights
 from . import blender_io as io
 
 Cancel = Callable[[], bool]
@@ -181,18 +181,14 @@ class _Skin:
     weights: object = None
 
 
-def _skin(name: str, points, stored, bones: Bones, vertices=None) -> _Skin:
-    """The skin surface over `points` (or the existing one's `vertices`), weighted through
-    the slices of each vertex's nearest point."""
+def _skin(points, weights: Weights, vertices=None) -> _Skin:
+    """The skin surface over `points` (or the existing one's `vertices`), each vertex
+    weighted as its nearest point is (`weights`: the points')."""
     tris = None
     if vertices is None:
         vertices, tris = skin_surface(points)
-    ptr, idx = skin_slices(vertices, points, stored.point_ptr, stored.point_idx)
-    try:
-        weights = bind_weights(vertices, ptr, idx, stored.slice_centre, stored.slice_radius, bones)
-    except SliceRigError as ex:
-        raise _named(name, ex) from None
-    return _Skin(vertices, tris, weights)
+    near = nearest_points(vertices, points)
+    return _Skin(vertices, tris, Weights(weights.bone[near], weights.weight[near], 0))
 
 
 def _write_skin(context, obj, arm, bones: Bones, skin: _Skin | None) -> None:
@@ -288,7 +284,7 @@ class Job:
                 scan.out.bones, scan.out.unweighted = len(scan.bones.names), int(scan.weights.fallback)
                 if scan.wants_skin:
                     part(0.95)
-                    scan.skin = _skin(scan.name, scan.points, sk, scan.bones)
+                    scan.skin = _skin(scan.points, scan.weights)
                     scan.out.skin = len(scan.skin.vertices)
             report((i + 1) / count)
 
@@ -394,9 +390,9 @@ def bind(context, objs, progress: Progress, rebind: bool = False):
         old = io.our_skin(obj)
         skin = None
         if old is not None:
-            skin = _skin(obj.name, points, stored, bones, io.read_skin(old))
+            skin = _skin(points, weights, io.read_skin(old))
         elif io.wants_skin(obj, context.scene.slice_rig):
-            skin = _skin(obj.name, points, stored, bones)
+            skin = _skin(points, weights)
         out.skin = None if skin is None else len(skin.vertices)
         computed.append((obj, arm, bones, weights, skin, out))
         progress.overall((i + 1) / len(objs))

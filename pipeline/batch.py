@@ -1,14 +1,15 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Headless batch: rig many scans, each in a worker process, one or several at a time.
 
-    python -m slice_rig rig INPUT... --out DIR [--jobs N] [--animate] [--allow-external]   (the bpy module)
+    python -m slice_rig rig INPUT... --out DIR [--jobs N] [--animate] [--formats LIST] [--allow-external]   (the bpy module)
     blender -b --factory-startup --python <slice_rig>/pipeline/batch.py -- INPUT... --out DIR [...]
 
 INPUT are scan files or folders (a folder stands for every .ply .obj .stl .glb .gltf .off
 .xyz inside it, sorted by name). Each scan is rigged in an empty factory scene with the
 add-on registered (Rig Selected through bpy.ops, as in the demo) and written as
 DIR/<stem>.blend, DIR/<stem>.glb, DIR/<stem>.abc (Alembic cache of the posed mesh) and
-DIR/<stem>.json (the skeleton: nodes, edges, radius). A point scan (no faces) gets a skin
+DIR/<stem>.json (the skeleton: nodes, edges, radius); `--formats` picks among blend, glb,
+fbx (for Unity and Unreal) and abc, the .json is always written. A point scan (no faces) gets a skin
 surface, a closed mesh over its points bound to the same bones, which the .glb and .abc
 carry (engines and web viewers skin triangles, not points); --points-only exports the
 points instead. With --animate each rig also
@@ -22,7 +23,7 @@ batch.py --worker`, or the Blender binary with `--python batch.py -- --worker
 that file only; --jobs N (default: the number of CPUs) runs N workers at once.
 
 What is written is always whole: a worker writes a file's outputs into a hidden folder
-in DIR, and only when all four exist are they moved into place (a failing file's old
+in DIR, and only when all of them exist are they moved into place (a failing file's old
 outputs from an earlier run are removed, so DIR never mixes runs). Before any work:
 options are checked, DIR must not be a folder the scans are in (the outputs would
 overwrite them), and each scan is read by Slice Rig's own reader before Blender's
@@ -132,20 +133,38 @@ def _stdout_to_stderr():
         os.close(saved)
 
 
-OUTPUTS = (".json", ".glb", ".abc", ".blend")  # one file's set, in the order it is moved into place
+FORMATS = ("blend", "glb", "fbx", "abc")  # what `--formats` may name
+DEFAULT_FORMATS = ("blend", "glb", "abc")
+
+
+def outputs(formats) -> tuple[str, ...]:
+    """One file's set of outputs (suffixes), in the order it is moved into place: the
+    skeleton .json always, then the asked formats, the .blend last."""
+    return (".json", *(f".{f}" for f in FORMATS if f in formats and f != "blend"),
+            *((".blend",) if "blend" in formats else ()))
+
+
+def parse_formats(text: str) -> tuple[str, ...]:
+    """`--formats blend,glb,fbx,abc` as a tuple, or SliceRigError naming what is wrong."""
+    asked = tuple(f.strip().lower() for f in text.split(",") if f.strip())
+    unknown = [f for f in asked if f not in FORMATS]
+    if unknown or not asked:
+        raise SliceRigError(f"--formats takes a comma-separated list of {', '.join(FORMATS)}; "
+                            f"got {text!r}")
+    return asked
 
 
 def rig_file(path: str, out: str, animate: bool = False, external: bool = False, up: str = "auto",
-             points_only: bool = False) -> Result:
+             points_only: bool = False, formats=DEFAULT_FORMATS) -> Result:
     """Rig one scan in an empty factory scene (its `up` axis turned to Blender's +Z) and
-    write <stem>.json (the skeleton in the file's own frame, as `skeleton` writes it),
-    .glb, .abc and .blend to the folder `out`. Never raises for a bad scan: the reason is
-    in Result.error."""
+    write <stem>.json (the skeleton in the file's own frame, as `skeleton` writes it) and
+    the `formats` (.glb, .fbx, .abc, .blend) to the folder `out`. Never raises for a bad
+    scan: the reason is in Result.error."""
     import bpy
 
     from ..core.pointio import write_skeleton_json
-    from .demo import (UP_ROTATIONS, addon_session, animate as walk_cycle, auto_rig, export_abc, export_glb, file_up,
-                       load_scan, save_blend)
+    from .demo import (UP_ROTATIONS, addon_session, animate as walk_cycle, auto_rig, export_abc, export_fbx,
+                       export_glb, file_up, load_scan, save_blend)
 
     start = time.perf_counter()
     result = Result(path)
@@ -164,9 +183,15 @@ def rig_file(path: str, out: str, animate: bool = False, external: bool = False,
             in_file = stored.nodes @ UP_ROTATIONS[file_up(path, up)]
             write_skeleton_json(out_dir / f"{stem}.json", SimpleNamespace(nodes=in_file, edges=stored.edges,
                                                                           radius=stored.radius))
-            export_glb(bpy, obj, arm, out_dir / f"{stem}.glb")  # before the .blend, as in the demo
-            export_abc(bpy, obj, out_dir / f"{stem}.abc")
-            save_blend(bpy, out_dir / f"{stem}.blend")
+            # the exports before the .blend, as in the demo
+            if "glb" in formats:
+                export_glb(bpy, obj, arm, out_dir / f"{stem}.glb")
+            if "fbx" in formats:
+                export_fbx(bpy, obj, arm, out_dir / f"{stem}.fbx")
+            if "abc" in formats:
+                export_abc(bpy, obj, out_dir / f"{stem}.abc")
+            if "blend" in formats:
+                save_blend(bpy, out_dir / f"{stem}.blend")
     except Exception as ex:  # noqa: BLE001 - one bad file must not stop the batch
         result.error = _reason(ex)
     result.seconds = time.perf_counter() - start
@@ -253,6 +278,7 @@ class _Batch:
     def __init__(self, todo: list[Path], out_dir: Path, options: dict, report):
         self.out_dir, self.report = out_dir, report
         self.options = options  # rig_file's keyword options
+        self.outputs = outputs(options["formats"])
         self.tasks: queue.Queue[Path] = queue.Queue()
         for p in todo:
             self.tasks.put(p)
@@ -272,17 +298,17 @@ class _Batch:
             if self.stopping.is_set():
                 return  # interrupted: the stage goes, nothing of this file is published
             if result.error is None:
-                missing = [ext for ext in OUTPUTS if not (stage / f"{p.stem}{ext}").is_file()]
+                missing = [ext for ext in self.outputs if not (stage / f"{p.stem}{ext}").is_file()]
                 if missing:
                     result.error = f"the worker wrote no {', '.join(missing)} file"
             if result.error is None:
                 try:
-                    for ext in OUTPUTS:
+                    for ext in self.outputs:
                         os.replace(stage / f"{p.stem}{ext}", self.out_dir / f"{p.stem}{ext}")
                 except OSError as ex:
                     result.error = f"cannot move the outputs into {self.out_dir}: {ex.strerror or ex}"
             if result.error is not None:
-                for ext in OUTPUTS:  # no part of a set: an earlier run's, or one half moved
+                for ext in outputs(FORMATS):  # no part of a set: an earlier run's (of any formats), or one half moved
                     (self.out_dir / f"{p.stem}{ext}").unlink(missing_ok=True)
             shutil.rmtree(stage, ignore_errors=True)
             self.stages.discard(stage)
@@ -344,12 +370,12 @@ def _duplicate_stems(files: list[Path]) -> dict[Path, str]:
     return clash
 
 
-def _check_out(files: list[Path], out_dir: Path) -> None:
+def _check_out(files: list[Path], out_dir: Path, formats) -> None:
     """The output folder must be creatable, writable and apart from the scans."""
     for p in files:
         if p.parent.resolve() == out_dir:
             raise SliceRigError(f"The output folder {out_dir} holds the input {p.name}: the outputs "
-                                f"({', '.join(p.stem + ext for ext in OUTPUTS)}) would overwrite the files beside "
+                                f"({', '.join(p.stem + ext for ext in outputs(formats))}) would overwrite the files beside "
                                 "it. Choose another --out folder.")
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -377,15 +403,16 @@ def _sigterm_interrupts():
 
 
 def run(inputs, out, jobs: int | None = None, animate: bool = False, external: bool = False, up: str = "auto",
-        points_only: bool = False, echo=print) -> int:
+        points_only: bool = False, formats=DEFAULT_FORMATS, echo=print) -> int:
     """Rig every scan of `inputs` into the folder `out`; 0 if all were rigged, else 1.
     KeyboardInterrupt (Ctrl-C, SIGTERM) propagates once the workers are gone."""
     jobs = (os.cpu_count() or 1) if jobs is None else jobs
     if jobs < 1:
         raise SliceRigError("--jobs needs a number >= 1")
+    formats = parse_formats(formats) if isinstance(formats, str) else tuple(formats)
     files = collect(inputs)
     out_dir = Path(out).resolve()
-    _check_out(files, out_dir)
+    _check_out(files, out_dir, formats)
 
     total, done, failed = len(files), 0, 0
 
@@ -401,7 +428,8 @@ def run(inputs, out, jobs: int | None = None, animate: bool = False, external: b
         report(Result(str(p), error=why))
     if todo:
         with _sigterm_interrupts():
-            options = {"animate": animate, "external": external, "up": up, "points_only": points_only}
+            options = {"animate": animate, "external": external, "up": up, "points_only": points_only,
+                       "formats": formats}
             _Batch(todo, out_dir, options, report).run(min(jobs, len(todo)))
     return 1 if failed else 0
 
@@ -423,6 +451,10 @@ def add_arguments(parser) -> None:
     parser.add_argument("--allow-external", action="store_true",
                         help="let a scan read files it names outside its own folder (OBJ materials, glTF "
                              "buffers and textures; refused by default)")
+    parser.add_argument("--formats", default=",".join(DEFAULT_FORMATS), metavar="LIST",
+                        help=f"what to write besides the skeleton .json: a comma-separated list of {', '.join(FORMATS)} "
+                             f"(default {','.join(DEFAULT_FORMATS)}); fbx is for Unity and Unreal: deform bones only, "
+                             "scale and axes as they import it")
     parser.add_argument("--points-only", action="store_true",
                         help="no skin surface for point scans: the .glb and .abc carry the points themselves "
                              "(a glTF POINTS primitive, which engines and web viewers do not deform)")
@@ -440,7 +472,7 @@ def script_main(argv: list[str]) -> int:
     args = parser.parse_args(argv)
     try:
         return run(args.inputs, args.out, jobs=args.jobs, animate=args.animate, external=args.allow_external,
-                   up=args.up, points_only=args.points_only)
+                   up=args.up, points_only=args.points_only, formats=args.formats)
     except SliceRigError as ex:
         print(f"error: {ex}", file=sys.stderr)
         return 2

@@ -247,6 +247,22 @@ def export_glb(bpy, obj, arm, path: Path) -> None:
                               use_mesh_vertices=len(mesh.data.polygons) == 0, export_animations=True)
 
 
+def export_fbx(bpy, obj, arm, path: Path) -> None:
+    """FBX of the skinned scan (its skin surface, if it has one) and the armature's deform
+    bones only (no control root, no leaf bones), animation baked when there is one, for
+    Unity and Unreal as they import it: units scaled into the file (a 1.5 m scan is 150
+    cm, scale 1 on every object), Y up and -Z forward, the bones' own axes kept (Y along
+    the bone). The mesh goes out as stored, the Armature modifier not applied."""
+    select(bpy, [exported(obj), arm])
+    animated = arm.animation_data is not None and arm.animation_data.action is not None
+    bpy.ops.export_scene.fbx(filepath=str(path), use_selection=True, object_types={"ARMATURE", "MESH"},
+                             apply_scale_options="FBX_SCALE_ALL", axis_forward="-Z", axis_up="Y",
+                             use_mesh_modifiers=False, mesh_smooth_type="FACE", add_leaf_bones=False,
+                             use_armature_deform_only=True, primary_bone_axis="Y", secondary_bone_axis="X",
+                             bake_anim=animated, bake_anim_use_all_actions=False, bake_anim_use_nla_strips=False,
+                             bake_anim_force_startend_keying=True)
+
+
 def export_abc(bpy, obj, path: Path) -> None:
     """Alembic cache of the scan as posed (its skin surface, if it has one): the deformed
     mesh at every frame of the scene's range when the armature is animated, else the

@@ -126,6 +126,42 @@ def test_a_point_scan_goes_out_as_its_closed_skin_surface(scans, tmp_path):
     assert len(tris) and boundary_edges(tris.reshape(-1, 3)) == 0, "the cache holds the closed skin"
 
 
+def test_formats_pick_the_outputs_and_the_fbx_holds_the_deform_bones_at_scale(scans, tmp_path):
+    """`--formats glb,fbx`: the .json, .glb and .fbx only. The FBX, read back by Blender's
+    importer, has the deform bones and one root (on the ground under the body, not a
+    spike out of it), the skin bound to them, the scan's size in metres (scale 1 on every
+    object) and the animation."""
+    out = tmp_path / "out"
+    run = _rig(scans / "y_branch.ply", "--out", out, "--jobs", 1, "--formats", "glb,fbx", "--animate")
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert sorted(p.name for p in out.iterdir()) == ["y_branch.fbx", "y_branch.glb", "y_branch.json"]
+    bones = len(json.loads((out / "y_branch.json").read_text())["nodes"])
+    assert bones > 3
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    assert bpy.ops.import_scene.fbx(filepath=str(out / "y_branch.fbx")) == {"FINISHED"}
+    (arm,) = [o for o in bpy.data.objects if o.type == "ARMATURE"]
+    (mesh,) = [o for o in bpy.data.objects if o.type == "MESH"]
+    roots = [b for b in arm.data.bones if b.parent is None]
+    assert [b.name for b in roots] == ["root"], "one root, the parent of every chain"
+    assert {g.name for g in mesh.vertex_groups} <= {b.name for b in arm.data.bones} and len(mesh.vertex_groups) >= 3
+    assert all(tuple(o.scale) == pytest.approx((1, 1, 1)) for o in (arm, mesh))
+    co = np.empty(len(mesh.data.vertices) * 3, np.float32)
+    mesh.data.vertices.foreach_get("co", co)
+    m = np.array(mesh.matrix_world)
+    world = co.reshape(-1, 3) @ m[:3, :3].T + m[:3, 3]
+    sample = make_sample("y_branch", "clean", 4000).points
+    np.testing.assert_allclose(np.ptp(world, axis=0), np.ptp(sample, axis=0), rtol=0.02, atol=0.005)
+    root = [arm.matrix_world @ roots[0].head_local, arm.matrix_world @ roots[0].tail_local]
+    assert all(abs(p.z - world[:, 2].min()) < 0.01 for p in root), "the root lies on the ground"
+    assert arm.animation_data is not None and arm.animation_data.action is not None
+
+
+def test_unknown_formats_are_refused_before_any_work(scans, tmp_path):
+    run = _rig(scans / "tube.ply", "--out", tmp_path / "out", "--formats", "glb,usd")
+    assert run.returncode == 2 and "--formats takes a comma-separated list of blend, glb, fbx, abc" in run.stderr
+    assert not (tmp_path / "out").exists()
+
+
 def test_without_animation_the_point_cache_is_the_rest_pose(scans, tmp_path):
     out = tmp_path / "out"
     assert _rig(scans / "tube.ply", "--out", out, "--jobs", 1, "--points-only").returncode == 0

@@ -12,7 +12,7 @@ import bpy
 import numpy as np
 
 from slice_rig.core.levels import sample_spacing
-from slice_rig.core.samples import make_sample, quadruped_cloud
+from slice_rig.core.samples import quadruped_cloud
 from slice_rig.core.surface import boundary_edges
 from slice_rig.pipeline import demo
 from test_operators import cloud_object, sample_object, select_only, snapshot, tube_mesh, vertex_weights, world_vertices

@@ -56,7 +56,8 @@ def test_tube_bones_lie_on_the_skeleton_and_point_away_from_the_root():
     b = skeleton_to_bones(nodes, edges, np.full(len(nodes), 0.1))
     check_structure(b)
     assert b.names[0] == "root" and not b.deform[0] and b.parent[0] == -1
-    assert np.allclose(b.head[0], (0, 0, 0.5))
+    # on the ground (the standing tube's lowest point, its bottom end) under the root joint, lying flat
+    assert np.allclose(b.head[0], (0, 0, 0)) and np.isclose(b.tail[0, 2], 0)
     bones = np.flatnonzero(b.deform)
     assert np.allclose(b.head[bones, :2], 0) and np.allclose(b.tail[bones, :2], 0)
     away = np.abs(b.tail[bones, 2] - 0.5) > np.abs(b.head[bones, 2] - 0.5)
@@ -70,7 +71,9 @@ def test_y_branch_roots_at_the_junction_with_three_chains():
     nodes, edges, radius = truth("y_branch")
     b = skeleton_to_bones(nodes, edges, radius)
     check_structure(b)
-    assert np.allclose(b.head[0], (0, 0, 0.5))
+    ground = 0.0  # the stem stands on z = 0
+    assert np.allclose(b.head[0], (0, 0, ground)) and np.isclose(b.tail[0, 2], ground), "the root lies on the ground"
+    assert abs(b.tail[0, 0]) < 1e-9, "in the mirror plane, along the body"
     assert len(np.unique(b.chain[b.deform])) == 3
     firsts = [np.flatnonzero(b.chain == c)[0] for c in np.unique(b.chain[b.deform])]
     assert np.all(b.parent[firsts] == 0) and np.allclose(b.head[firsts], (0, 0, 0.5))

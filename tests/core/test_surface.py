@@ -8,8 +8,7 @@ import pytest
 from slice_rig.core.levels import sample_spacing
 from slice_rig.core.neighbours import Grid
 from slice_rig.core.samples import make_sample, quadruped_cloud
-from slice_rig.core.skeleton import extract_skeleton
-from slice_rig.core.surface import boundary_edges, skin_slices, skin_surface
+from slice_rig.core.surface import boundary_edges, nearest_points, skin_surface
 
 
 def surface_distance(points, verts, tris, per_triangle=24):
@@ -70,13 +69,12 @@ def test_a_hollow_shell_is_one_sheet_with_the_volume_of_the_solid():
     assert abs(volume / (4 / 3 * np.pi) - 1) < 0.05
 
 
-def test_every_skin_vertex_takes_the_slices_of_its_nearest_point():
+def test_every_skin_vertex_is_bound_through_its_nearest_point():
     sample = make_sample("y_branch", "clean", 6000)
-    sk = extract_skeleton(sample.points)
     verts, _ = skin_surface(sample.points)
-    ptr, idx = skin_slices(verts, sample.points, sk.point_ptr, sk.point_idx)
-    nearest = Grid(sample.points, 0.05).knn(verts, 1)[0][:, 0]
-    assert len(ptr) == len(verts) + 1
-    for v in (0, len(verts) // 2, len(verts) - 1):
-        p = nearest[v]
-        assert list(idx[ptr[v]:ptr[v + 1]]) == list(sk.point_idx[sk.point_ptr[p]:sk.point_ptr[p + 1]])
+    near = nearest_points(verts, sample.points)
+    brute = np.argmin(((verts[::97, None, :] - sample.points[None]) ** 2).sum(axis=2), axis=1)
+    np.testing.assert_array_equal(near[::97], brute)
+    h = sample_spacing(sample.points, np.random.default_rng(0))
+    gap = np.linalg.norm(verts - sample.points[near], axis=1)
+    assert np.median(gap) < 1.5 * h and np.percentile(gap, 99) < 3 * h, "a vertex sits by the point it is bound as"
