@@ -315,6 +315,14 @@ def write_preview(context, obj, stored: Stored):
     return preview
 
 
+def hide_preview(obj) -> None:
+    """Hide the skeleton preview once the scan is bound (as H does; Alt+H shows it): it
+    does not follow a pose, and the armature now shows the skeleton."""
+    preview = obj.slice_rig.skeleton
+    if preview is not None and preview.slice_rig.role == "SKELETON" and preview.name in bpy.context.view_layer.objects:
+        preview.hide_set(True)
+
+
 def remove_preview(obj) -> None:
     preview = obj.slice_rig.skeleton
     if preview is not None and preview.slice_rig.role == "SKELETON" and preview.slice_rig.source == obj:

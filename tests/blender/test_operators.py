@@ -170,6 +170,7 @@ def test_step_by_step_on_a_vertex_only_cloud(addon, capfd):
     degree = np.bincount(np.asarray(obj.slice_rig["edges"]), minlength=nodes)
     assert int(np.sum(degree >= 3)) >= 1 and int(np.sum(degree == 1)) == 3, "a Y has one fork and three ends"
     assert obj.slice_rig.state == "EXTRACTED" and obj.slice_rig.armature is None
+    assert not preview.hide_get(), "after Extract the preview is what shows the skeleton"
     assert "3000 points" in capfd.readouterr().out
 
     assert bpy.ops.object.slice_rig_build() == {"FINISHED"}

@@ -48,6 +48,7 @@ def test_rig_selected_gives_a_point_scan_a_closed_skin_bound_like_its_points(add
     assert skin is not None and skin.type == "MESH" and skin.slice_rig.role == "SKIN" and skin.slice_rig.source == obj
     assert f"skin surface of {len(skin.data.vertices)} vertices" in capfd.readouterr().out
     assert all(p.use_smooth for p in skin.data.polygons[:100]), "smooth shaded"
+    assert obj.slice_rig.skeleton.hide_get(), "the static preview is hidden once the rig shows the skeleton"
 
     verts = world_vertices(skin)
     tris = triangles(skin)
