@@ -75,6 +75,20 @@ def boundary_edges(tris: np.ndarray) -> int:
     return int(np.sum(counts == 1))
 
 
+def surface_distance(points: np.ndarray, vertices: np.ndarray, tris: np.ndarray, per_triangle: int = 24) -> np.ndarray:
+    """Distance of every point to the mesh, from above: to the nearest of `per_triangle`
+    random samples on each triangle and of the vertices (a few percent of a triangle's
+    size too far at most). For checks and benchmarks of a surface."""
+    rng = np.random.default_rng(0)
+    a, b, c = vertices[tris[:, 0]], vertices[tris[:, 1]], vertices[tris[:, 2]]
+    r = rng.random((len(tris), per_triangle, 2))
+    flip = r.sum(axis=2) > 1
+    r[flip] = 1 - r[flip]
+    s = (a[:, None] + r[..., :1] * (b - a)[:, None] + r[..., 1:] * (c - a)[:, None]).reshape(-1, 3)
+    cell = float(np.median(np.linalg.norm(b - a, axis=1)))
+    return Grid(np.vstack([s, vertices]), cell).knn(points, 1)[1][:, 0]
+
+
 def _occupancy(p: np.ndarray, lo: np.ndarray, cell: float, pad: int) -> tuple[np.ndarray, np.ndarray]:
     ijk = np.floor((p - lo) / cell).astype(np.int64) + pad
     dims = ijk.max(axis=0) + 1 + pad

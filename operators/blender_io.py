@@ -40,6 +40,9 @@ WEIGHT_STEPS = 1024  # weights are written quantised to 1/1024: one add() call p
 
 _BONE_GROUP_KEY = "slice_rig_group"  # on each bone: the vertex group we wrote for it
 
+# Roles of the objects Slice Rig makes for a scan (Object.slice_rig.source points back to it).
+MADE = {"ARMATURE", "SKELETON", "SKIN"}
+
 # Keys of the ID-property arrays inside Object.slice_rig.
 _STORED = ("matrix", "nodes", "edges", "radius", "slice_centre", "slice_radius", "point_ptr", "point_idx")
 
@@ -87,7 +90,7 @@ def source_of(obj):
     """The scan an object belongs to: itself, or the source of our armature / preview
     (an orphan stands for itself)."""
     state = obj.slice_rig
-    if state.role in {"ARMATURE", "SKELETON", "SKIN"} and not is_orphan(obj):
+    if state.role in MADE and not is_orphan(obj):
         return state.source
     return obj
 
@@ -95,7 +98,7 @@ def source_of(obj):
 def is_orphan(obj) -> bool:
     """Our armature, skeleton preview or skin whose scan is gone (deleted, or in no scene)."""
     state = obj.slice_rig
-    return state.role in {"ARMATURE", "SKELETON", "SKIN"} and (state.source is None or not state.source.users_scene)
+    return state.role in MADE and (state.source is None or not state.source.users_scene)
 
 
 def remove_orphan(obj) -> None:

@@ -41,8 +41,9 @@ class VIEW3D_PT_slice_rig_main(bpy.types.Panel):
 
         obj = context.active_object
         if obj is not None:
-            state = obj.slice_rig
-            source = state.source if state.role in {"SKELETON", "ARMATURE", "SKIN"} and state.source else obj
+            from ..operators.blender_io import source_of  # here: blender_io imports panels' preferences
+
+            source = source_of(obj)  # the scan of our armature, preview or skin
             box = layout.box()
             box.use_property_split = False
             row = box.row()

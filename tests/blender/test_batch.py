@@ -19,6 +19,7 @@ import pytest
 import slice_rig
 from slice_rig.core.pointio import write_ply
 from slice_rig.core.samples import make_sample
+from test_operators import glb_json
 
 GOOD = ("tube", "y_branch", "bent_tube")
 OUTPUTS = ("abc", "blend", "glb", "json")
@@ -106,24 +107,19 @@ def test_the_blender_script_route_with_workers_and_an_animated_point_cache(scans
 def test_a_point_scan_goes_out_as_its_closed_skin_surface(scans, tmp_path):
     """By default the .glb and .abc of a point scan carry its skin surface (triangles,
     which engines skin), bound to the same bones; the .blend keeps the points rigged too."""
-    import struct
-
     from slice_rig.core.surface import boundary_edges
+    from slice_rig.operators.blender_io import read_faces
 
     out = tmp_path / "out"
     assert _rig(scans / "tube.ply", "--out", out, "--jobs", 1).returncode == 0
-    data = (out / "tube.glb").read_bytes()
-    gltf = json.loads(data[20:20 + struct.unpack("<I", data[12:16])[0]])
+    gltf = glb_json(out / "tube.glb")
     prim = gltf["meshes"][0]["primitives"][0]
     assert prim.get("mode", 4) == 4 and "JOINTS_0" in prim["attributes"]
     bpy.ops.wm.read_factory_settings(use_empty=True)
     bpy.ops.wm.alembic_import(filepath=str(out / "tube.abc"))
     (obj,) = [o for o in bpy.context.scene.objects if o.type == "MESH"]
-    mesh = obj.data
-    mesh.calc_loop_triangles()
-    tris = np.empty(len(mesh.loop_triangles) * 3, np.int32)
-    mesh.loop_triangles.foreach_get("vertices", tris)
-    assert len(tris) and boundary_edges(tris.reshape(-1, 3)) == 0, "the cache holds the closed skin"
+    tris = read_faces(obj)
+    assert tris is not None and boundary_edges(tris) == 0, "the cache holds the closed skin"
 
 
 def test_formats_pick_the_outputs_and_the_fbx_holds_the_deform_bones_at_scale(scans, tmp_path):

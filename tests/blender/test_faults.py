@@ -21,7 +21,7 @@ from mathutils import Vector
 from slice_rig.core.pointio import write_ply
 from slice_rig.core.samples import make_sample
 from slice_rig.pipeline import demo
-from test_operators import refused, sample_object, select_only, world_vertices
+from test_operators import glb_json, refused, sample_object, select_only, world_vertices
 
 OUTPUTS = (".abc", ".blend", ".glb", ".json")
 
@@ -258,9 +258,6 @@ def test_an_interrupted_batch_stops_at_once_and_leaves_only_whole_sets(scans, tm
 def test_a_mesh_without_normals_exports_smooth_with_its_vertices_shared(addon, tmp_path):
     """An OBJ with no `vn` lines, or an OFF, comes in smooth: the .glb keeps one vertex per
     scan vertex instead of splitting every flat face's corners."""
-    import json
-    import struct
-
     rings, seg = 41, 24
     a = np.linspace(0, 2 * np.pi, seg, endpoint=False)
     co = [(0.1 * np.cos(t), 0.1 * np.sin(t), z) for z in np.linspace(0, 1, rings) for t in a]
@@ -272,8 +269,7 @@ def test_a_mesh_without_normals_exports_smooth_with_its_vertices_shared(addon, t
     assert all(poly.use_smooth for poly in obj.data.polygons)
     arm = demo.auto_rig(bpy, obj)
     demo.export_glb(bpy, obj, arm, tmp_path / "tube.glb")
-    data = (tmp_path / "tube.glb").read_bytes()
-    gltf = json.loads(data[20:20 + struct.unpack("<I", data[12:16])[0]])
+    gltf = glb_json(tmp_path / "tube.glb")
     positions = gltf["accessors"][gltf["meshes"][0]["primitives"][0]["attributes"]["POSITION"]]
     assert positions["count"] == len(co), f"{positions['count']} exported vertices for {len(co)}"
 

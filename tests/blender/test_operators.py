@@ -93,6 +93,15 @@ def world_vertices(obj, evaluated: bool = False) -> np.ndarray:
     return co.reshape(-1, 3).astype(np.float64) @ m[:3, :3].T + m[:3, 3]
 
 
+def glb_json(path) -> dict:
+    """The JSON chunk of a binary glTF file (its first chunk, after the 12-byte header)."""
+    import json
+    import struct
+
+    data = open(path, "rb").read()
+    return json.loads(data[20:20 + struct.unpack("<I", data[12:16])[0]])
+
+
 def refused(op: str, match: str) -> str:
     """Run bpy.ops.object.slice_rig_<op>(): it must refuse with an error matching `match`
     and leave the scene exactly as it was. Returns the error text."""

@@ -17,7 +17,7 @@ from mathutils import Matrix
 
 import slice_rig
 from slice_rig.core.samples import make_sample
-from test_operators import cloud_object, select_only, tube_mesh, world_vertices
+from test_operators import cloud_object, glb_json, select_only, tube_mesh, world_vertices
 
 ANGLE = math.radians(60.0)
 
@@ -413,9 +413,6 @@ def grey(path) -> np.ndarray:
 
 def test_the_demo_writes_a_posed_animated_quadruped(tmp_path):
     """`bash tools/demo.sh` in small: the built-in quadruped, rigged, posed, exported."""
-    import json
-    import struct
-
     from slice_rig.pipeline import demo
 
     out = tmp_path / "out"
@@ -423,8 +420,7 @@ def test_the_demo_writes_a_posed_animated_quadruped(tmp_path):
     names = sorted(p.name for p in out.iterdir())
     assert names == ["posed.png", "quadruped.abc", "quadruped.blend", "quadruped.glb", "rest.png"]
 
-    data = (out / "quadruped.glb").read_bytes()
-    gltf = json.loads(data[20:20 + struct.unpack("<I", data[12:16])[0]])
+    gltf = glb_json(out / "quadruped.glb")
     assert len(gltf["skins"]) == 1 and len(gltf["skins"][0]["joints"]) >= 6
     assert gltf["meshes"][0]["primitives"][0].get("mode", 4) == 4, "the cloud's skin surface, as triangles"
     assert gltf.get("animations"), "the walk cycle is in the glTF"

@@ -5,38 +5,16 @@ Undo, and what the glTF export carries (an orphaned skin: test_faults)."""
 
 from __future__ import annotations
 
-import json
-import struct
-
 import bpy
 import numpy as np
 
 from slice_rig.core.levels import sample_spacing
 from slice_rig.core.samples import quadruped_cloud
-from slice_rig.core.surface import boundary_edges
+from slice_rig.core.surface import boundary_edges, nearest_points, surface_distance
+from slice_rig.operators.blender_io import read_faces
 from slice_rig.pipeline import demo
-from test_operators import cloud_object, sample_object, select_only, snapshot, tube_mesh, vertex_weights, world_vertices
-
-
-def triangles(obj) -> np.ndarray:
-    mesh = obj.data
-    mesh.calc_loop_triangles()
-    tris = np.empty(len(mesh.loop_triangles) * 3, np.int32)
-    mesh.loop_triangles.foreach_get("vertices", tris)
-    return tris.reshape(-1, 3)
-
-
-def surface_distance(points, verts, tris) -> np.ndarray:
-    """From above: distance to the nearest of dense samples on the triangles."""
-    from slice_rig.core.neighbours import Grid
-
-    rng = np.random.default_rng(0)
-    a, b, c = verts[tris[:, 0]], verts[tris[:, 1]], verts[tris[:, 2]]
-    r = rng.random((len(tris), 24, 2))
-    flip = r.sum(axis=2) > 1
-    r[flip] = 1 - r[flip]
-    s = np.vstack([(a[:, None] + r[..., :1] * (b - a)[:, None] + r[..., 1:] * (c - a)[:, None]).reshape(-1, 3), verts])
-    return Grid(s, float(np.median(np.linalg.norm(b - a, axis=1)))).knn(points, 1)[1][:, 0]
+from test_operators import (cloud_object, glb_json, sample_object, select_only, snapshot, tube_mesh, vertex_weights,
+                            world_vertices)
 
 
 def test_rig_selected_gives_a_point_scan_a_closed_skin_bound_like_its_points(addon, capfd):
@@ -51,7 +29,7 @@ def test_rig_selected_gives_a_point_scan_a_closed_skin_bound_like_its_points(add
     assert obj.slice_rig.skeleton.hide_get(), "the static preview is hidden once the rig shows the skeleton"
 
     verts = world_vertices(skin)
-    tris = triangles(skin)
+    tris = read_faces(skin)
     assert boundary_edges(tris) == 0, "watertight"
     h = sample_spacing(points, np.random.default_rng(0))
     assert surface_distance(points, verts, tris).max() <= 1.5 * h, "every point within 1.5 spacings of the skin"
@@ -70,9 +48,7 @@ def test_rig_selected_gives_a_point_scan_a_closed_skin_bound_like_its_points(add
     bpy.context.view_layer.update()
     moved_points = world_vertices(obj, evaluated=True) - points
     moved_skin = world_vertices(skin, evaluated=True) - verts
-    from slice_rig.core.neighbours import Grid
-
-    nearest = Grid(points, 2 * h).knn(verts, 1)[0][:, 0]
+    nearest = nearest_points(verts, points)
     swing = np.linalg.norm(moved_points, axis=1).max()
     assert swing > 0.1, "the leg swung"
     gap = np.linalg.norm(moved_skin - moved_points[nearest], axis=1)
@@ -137,8 +113,7 @@ def test_undo_takes_the_skin_away_with_the_rig(addon):
 def test_the_demo_exports_the_skin_as_skinned_triangles(tmp_path):
     out = tmp_path / "out"
     assert demo.main(["--out", str(out), "--points", "6000", "--no-render"]) == 0
-    data = (out / "quadruped.glb").read_bytes()
-    gltf = json.loads(data[20:20 + struct.unpack("<I", data[12:16])[0]])
+    gltf = glb_json(out / "quadruped.glb")
     (mesh,) = gltf["meshes"]
     prim = mesh["primitives"][0]
     assert prim.get("mode", 4) == 4, "triangles, which every engine and three.js skins"
@@ -148,6 +123,5 @@ def test_the_demo_exports_the_skin_as_skinned_triangles(tmp_path):
 
     points_only = tmp_path / "points"
     assert demo.main(["--out", str(points_only), "--points", "6000", "--no-render", "--points-only"]) == 0
-    data = (points_only / "quadruped.glb").read_bytes()
-    gltf = json.loads(data[20:20 + struct.unpack("<I", data[12:16])[0]])
+    gltf = glb_json(points_only / "quadruped.glb")
     assert gltf["meshes"][0]["primitives"][0]["mode"] == 0, "--points-only: the cloud as loose points"

@@ -6,23 +6,8 @@ import numpy as np
 import pytest
 
 from slice_rig.core.levels import sample_spacing
-from slice_rig.core.neighbours import Grid
 from slice_rig.core.samples import make_sample, quadruped_cloud
-from slice_rig.core.surface import boundary_edges, nearest_points, skin_surface
-
-
-def surface_distance(points, verts, tris, per_triangle=24):
-    """Distance of every point to the mesh, from above: to the nearest of dense samples
-    on its triangles (a few percent of a triangle's size too far at most)."""
-    rng = np.random.default_rng(0)
-    a, b, c = verts[tris[:, 0]], verts[tris[:, 1]], verts[tris[:, 2]]
-    r = rng.random((len(tris), per_triangle, 2))
-    flip = r.sum(axis=2) > 1
-    r[flip] = 1 - r[flip]
-    s = (a[:, None] + r[..., :1] * (b - a)[:, None] + r[..., 1:] * (c - a)[:, None]).reshape(-1, 3)
-    s = np.vstack([s, verts])
-    cell = float(np.median(np.linalg.norm(b - a, axis=1)))
-    return Grid(s, cell).knn(points, 1)[1][:, 0]
+from slice_rig.core.surface import boundary_edges, nearest_points, skin_surface, surface_distance
 
 
 @pytest.fixture(scope="module")
