@@ -6,11 +6,13 @@ its most central junction; every chain becomes a few bones of equal arc length l
 the skeleton polyline and pointing away from the root. A non-deforming "root" bone per
 tree gives one handle that moves the whole rig.
 
-Names follow Blender's mirror rules: a side letter after the last separator of the base
-name ("limb1.L"), then the number extension ("limb1.L.001"). Blender strips the number,
-flips the side and puts the number back, so "limb1.L.003" <-> "limb1.R.003" under Flip
-Names, Symmetrize and Paste X-Flipped. Sides come from a detected mirror plane; paired
-chains get the same bone count so that every bone has its counterpart.
+Names say what each chain is (core/chains.py: spine, neck and head, tail, leg_fore,
+leg_hind, arm, branch) and follow Blender's mirror rules: a side letter after the last
+separator of the base name ("leg_fore.L"), then the number extension ("leg_fore.L.001").
+Blender strips the number, flips the side and puts the number back, so "arm.L.003" <->
+"arm.R.003" under Flip Names, Symmetrize and Paste X-Flipped. Sides come from a detected
+mirror plane and name the body's own left and right; paired chains get the same bone
+count so that every bone has its counterpart.
 
 Rolls: each bone's local X (Blender's bend axis: y x z) is the mirror-plane normal made
 perpendicular to the bone, parallel-transported along the chain. Bones in or parallel to
@@ -24,6 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .chains import Chain, label_chains
 from .errors import SliceRigError
 from .graph import connected_parts
 
@@ -47,6 +50,8 @@ class Bones:
     # Blender's use_deform: control bones (the root, an artist's IK targets) get no weights.
     # None means every bone deforms, so a rebind can build Bones from a plain bone list.
     deform: np.ndarray = field(default=None)  # type: ignore[assignment]
+    # what each chain is (core/chains.py): chain_kind[chain[i]] of bone i; () when unknown
+    chain_kind: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if self.deform is None:
@@ -110,24 +115,28 @@ def skeleton_to_bones(nodes: np.ndarray, edges: np.ndarray, radius: np.ndarray, 
     kept = np.flatnonzero(keep)
     mirror = _find_mirror([chains[c] for c in kept])
     lateral = mirror[0] if mirror is not None else _fallback_lateral(nodes)
-    side, pair = [""] * len(chains), [-1] * len(chains)
+    pair = [-1] * len(kept)  # among the kept chains
     for a, b in (mirror[2] if mirror is not None else []):
-        a, b = int(kept[a]), int(kept[b])
-        side[a], side[b], pair[a], pair[b] = "L", "R", b, a
+        pair[a], pair[b] = b, a
+    ground = _ground(nodes, edges, radius)
+    labels = label_chains([Chain(chains[c].points, chains[c].mean_radius, _kept_parent(chains, keep, c, kept),
+                                 chains[c].tree) for c in kept],
+                          pair, (mirror[0], mirror[1]) if mirror is not None else None, ground)
+    side, base = [""] * len(chains), [""] * len(chains)
+    for k, c in enumerate(kept):
+        side[c], base[c] = labels.side[k], labels.base[k]
 
     counts = [max(int(min_bones_per_chain), int(np.ceil(c.length / (bone_length * c.mean_radius) - 1e-9)))
               for c in chains]
-    for a, b in enumerate(pair):
-        if b >= 0:
-            counts[a] = max(counts[a], counts[b])  # every bone needs its mirrored counterpart
-    names = _chain_names(chains, keep, side, pair)
+    for a, b in enumerate(labels.pair):
+        if b >= 0:  # every bone needs its mirrored counterpart
+            counts[kept[a]] = max(counts[kept[a]], counts[kept[b]])
     refs = (lateral, _UP if abs(lateral[2]) < 0.7 else np.array([1.0, 0.0, 0.0]))
 
     out = _Out()
     root_index = [-1] * len(roots)
     if root_bone:
-        ground = _ground(nodes, edges, radius)
-        along = _along_ground(nodes, lateral if mirror is not None else None)
+        along = labels.forward if labels.forward is not None else _along_ground(nodes, lateral if mirror is not None else None)
         for t, (pos, r) in enumerate(roots):
             head = np.array([pos[0], pos[1], ground])
             tree_nodes = np.concatenate([chains[c].points for c in range(len(chains)) if chains[c].tree == t])
@@ -137,6 +146,7 @@ def skeleton_to_bones(nodes: np.ndarray, edges: np.ndarray, radius: np.ndarray, 
                                     _chain_z(head[None], tail[None], (_UP, refs[0])), deform=False)
 
     last_bone = [-1] * len(chains)  # the bone a chain's children hang from
+    numbered: dict[str, int] = {}  # bones so far per name base: chains of one base number on
     for c, chain in enumerate(chains):
         attach = last_bone[chain.parent] if chain.parent >= 0 else root_index[chain.tree]
         if not keep[c]:
@@ -144,11 +154,31 @@ def skeleton_to_bones(nodes: np.ndarray, edges: np.ndarray, radius: np.ndarray, 
             continue
         n = counts[c]
         pts = _resample(chain.points, n + 1)
-        bone_names = [f"{names[c]}.{i:03d}" for i in range(1, n + 1)]
+        bone_names = _bone_names(base[c], n, numbered)
         z = _chain_z(pts[:-1], pts[1:], refs, side[c] == "R")
         last_bone[c] = out.add(bone_names, pts[:-1], pts[1:], attach, out.chains, z, deform=True)
+        out.kinds.append(labels.kind[int(np.searchsorted(kept, c))])
         out.chains += 1
     return out.bones(float(np.ptp(nodes, axis=0).max()) or 1.0)
+
+
+def _kept_parent(chains: list[_Chain], keep: np.ndarray, c: int, kept: np.ndarray) -> int:
+    """Index among the kept chains of the chain c hangs from (through merged stubs), or -1."""
+    up = chains[c].parent
+    while up >= 0 and not keep[up]:
+        up = chains[up].parent
+    return int(np.searchsorted(kept, up)) if up >= 0 else -1
+
+
+def _bone_names(base: str, n: int, numbered: dict[str, int]) -> list[str]:
+    """'spine.001'..., numbered on from the chains of the same base; the head chain's
+    bones are the neck's ('neck.003') but for the last, 'head'."""
+    stem = "neck" if base == "head" else base
+    first = numbered.get(stem, 0)
+    count = n - 1 if base == "head" else n
+    numbered[stem] = first + count
+    names = [f"{stem}.{first + i:03d}" for i in range(1, count + 1)]
+    return names + ["head"] if base == "head" else names
 
 
 class _Out:
@@ -159,6 +189,7 @@ class _Out:
         self.parts: list[tuple[np.ndarray, ...]] = []
         self.count = 0
         self.chains = 0
+        self.kinds: list[str] = []
 
     def add(self, names, head, tail, attach: int, chain: int, z, deform: bool) -> int:
         """Append a chain hanging from bone `attach`; returns the index of its last bone."""
@@ -174,7 +205,8 @@ class _Out:
         parent = parent.astype(np.int64)
         gap = np.linalg.norm(head - tail[np.maximum(parent, 0)], axis=1)
         connected = (parent >= 0) & (gap <= 1e-9 * scale)
-        return Bones(tuple(self.names), head, tail, parent, connected, z, chain.astype(np.int64), deform.astype(bool))
+        return Bones(tuple(self.names), head, tail, parent, connected, z, chain.astype(np.int64), deform.astype(bool),
+                     tuple(self.kinds))
 
 
 # ------------------------------------------------------------------------ input, graph
@@ -421,37 +453,6 @@ def _fallback_lateral(nodes: np.ndarray) -> np.ndarray:
     main = np.linalg.eigh(centred.T @ centred)[1][:, -1]
     along = np.round(np.abs(main), 6)
     return np.eye(3)[int(np.argmin(along))]
-
-
-# ----------------------------------------------------------------------------- names
-
-
-def _chain_names(chains, keep, side, pair) -> list[str]:
-    """'limbK.L' / 'limbK.R' for mirrored pairs, 'spine' for other chains that bones hang
-    from, 'chainK' for the other free ends; counters run over the whole forest."""
-    inner = np.zeros(len(chains), bool)
-    for c in np.flatnonzero(keep):
-        up = chains[c].parent
-        while up >= 0 and not keep[up]:  # through merged stubs
-            up = chains[up].parent
-        if up >= 0:
-            inner[up] = True
-    names = [""] * len(chains)
-    limbs = spines = others = 0
-    for c in np.flatnonzero(keep):
-        if names[c]:
-            continue
-        if pair[c] >= 0:
-            limbs += 1
-            names[c] = f"limb{limbs}.{side[c]}"
-            names[pair[c]] = f"limb{limbs}.{side[pair[c]]}"
-        elif inner[c]:
-            spines += 1
-            names[c] = "spine" if spines == 1 else f"spine_{spines}"
-        else:
-            others += 1
-            names[c] = f"chain{others}"
-    return names
 
 
 # ----------------------------------------------------------------------------- rolls

@@ -41,7 +41,7 @@ WEIGHT_STEPS = 1024  # weights are written quantised to 1/1024: one add() call p
 _BONE_GROUP_KEY = "slice_rig_group"  # on each bone: the vertex group we wrote for it
 
 # Roles of the objects Slice Rig makes for a scan (Object.slice_rig.source points back to it).
-MADE = {"ARMATURE", "SKELETON", "SKIN"}
+MADE = {"ARMATURE", "SKELETON", "SKIN", "METARIG"}
 
 # Keys of the ID-property arrays inside Object.slice_rig.
 _STORED = ("matrix", "nodes", "edges", "radius", "slice_centre", "slice_radius", "point_ptr", "point_idx")
@@ -111,6 +111,8 @@ def remove_orphan(obj) -> None:
             src.slice_rig.skeleton = None
         if src.slice_rig.skin == obj:
             src.slice_rig.skin = None
+        if src.slice_rig.metarig == obj:
+            src.slice_rig.metarig = None
     _delete(obj)
 
 
@@ -644,7 +646,8 @@ def parent_to(obj, arm) -> None:
 
 
 def unparent(obj) -> None:
-    if obj.slice_rig.parented and obj.parent is not None and obj.parent == obj.slice_rig.armature:
+    """Undo our parenting (to our armature, or to the Rigify rig it was bound to)."""
+    if obj.slice_rig.parented and obj.parent is not None and obj.parent.type == "ARMATURE":
         world = obj.matrix_world.copy()
         obj.parent = None
         obj.matrix_world = world
@@ -656,8 +659,76 @@ def remove_all(obj) -> None:
     remove_skin(obj)
     remove_weights(obj)
     remove_armature(obj)
+    remove_metarig(obj)
     remove_preview(obj)
     clear_skeleton(obj)
+
+
+# ------------------------------------------------------------------------------ Rigify
+
+
+def rigify_enabled() -> bool:
+    """Rigify registers `rigify_type` on pose bones when it is enabled."""
+    return hasattr(bpy.types.PoseBone, "rigify_type")
+
+
+def our_metarig(obj):
+    meta = obj.slice_rig.metarig
+    return meta if meta is not None and meta.type == "ARMATURE" and meta.slice_rig.source == obj else None
+
+
+def rigify_rig(obj):
+    """The rig Rigify generated from `obj`'s metarig, or None."""
+    meta = our_metarig(obj)
+    rig = getattr(meta.data, "rigify_target_rig", None) if meta is not None else None
+    return rig if rig is not None and rig.type == "ARMATURE" and rig.users_scene else None
+
+
+def write_metarig(context, obj, meta) -> object:
+    """Create (or refill) `META-<scan>` from a core.metarig.MetaRig in world space: the
+    bones, their rolls, and each chain's rigify_type and parameters."""
+    arm = our_metarig(obj)
+    if arm is None:
+        name = f"META-{obj.name}"  # Rigify names the rig it generates RIG-<scan>
+        arm = bpy.data.objects.new(name, bpy.data.armatures.new(name))
+        arm.show_in_front = True
+        arm.slice_rig.role = "METARIG"
+        arm.slice_rig.source = obj
+        _link_visible(context, arm, obj)
+        obj.slice_rig.metarig = arm  # at the origin: Rigify generates its rig from the bones' local coordinates
+    to_arm = np.linalg.inv(world_matrix(arm))
+    head, tail = _apply(to_arm, meta.head), _apply(to_arm, meta.tail)
+    z_axis = meta.z_axis @ to_arm[:3, :3].T
+    restore = _in_edit_mode(context, arm)
+    try:
+        edit_bones = arm.data.edit_bones
+        for eb in list(edit_bones):
+            edit_bones.remove(eb)
+        created = [edit_bones.new(name).name for name in meta.names]
+        for i, name in enumerate(created):
+            eb = edit_bones[name]
+            eb.head, eb.tail = Vector(head[i]), Vector(tail[i])
+        for i, name in enumerate(created):
+            eb = edit_bones[name]
+            if meta.parent[i] >= 0:
+                eb.parent = edit_bones[created[meta.parent[i]]]
+                eb.use_connect = bool(meta.connected[i])
+            eb.align_roll(Vector(z_axis[i]))
+    finally:
+        restore()
+    for name, rig_type, params in zip(created, meta.rigify_type, meta.params):
+        pb = arm.pose.bones[name]
+        pb.rigify_type = rig_type
+        for key, value in params.items():
+            setattr(pb.rigify_parameters, key, value)
+    return arm
+
+
+def remove_metarig(obj) -> None:
+    meta = our_metarig(obj)
+    if meta is not None:
+        _delete(meta)
+    obj.slice_rig.metarig = None
     obj.slice_rig.state = "NONE"
     obj.slice_rig.role = "NONE"
 

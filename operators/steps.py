@@ -15,6 +15,7 @@ from typing import Callable
 import numpy as np
 
 from ..core.bones import Bones, skeleton_to_bones
+from ..core.metarig import DEF, metarig
 from ..core.errors import Cancelled, SliceRigError
 from ..core.skeleton import extract_skeleton
 from ..core.surface import nearest_points, skin_surface
@@ -402,6 +403,86 @@ def bind(context, objs, progress: Progress, rebind: bool = False):
         _write_skin(context, obj, arm, bones, skin)
         io.hide_preview(obj)
         _mark_source(obj, "BOUND")
+        out.seconds = time.perf_counter() - out.started
+    return [c[5] for c in computed], warnings
+
+
+def write_metarig(context, objs, settings):
+    """A Rigify metarig from each object's stored skeleton (core/metarig.py)."""
+    if not io.rigify_enabled():
+        raise SliceRigError("The Rigify add-on is not enabled: enable it in Edit > Preferences > Add-ons "
+                            "(it ships with Blender), then write the metarig again")
+
+    def ready(obj):
+        if not io.has_skeleton(obj):
+            return f"'{obj.name}' has no skeleton yet: run Extract Skeleton first"
+        return None
+
+    objs, warnings = _usable(objs, ready)
+    computed = []
+    for obj in objs:
+        out = Outcome(obj.name)
+        stored = io.load_skeleton(obj)
+        io.check_unchanged(obj, stored)
+        meta = metarig(_bones(obj.name, stored.nodes, stored.edges, stored.radius, settings.bone_length))
+        kinds = sorted({t.split(".")[-1] for t in meta.rigify_type if t})
+        out.bones = len(meta.names)
+        out.note = f"metarig of {len(meta.names)} bones ({', '.join(kinds)}): generate it with Rigify, then Bind to Rigify Rig"
+        computed.append((obj, meta, out))
+    for obj, meta, out in computed:
+        io.write_metarig(context, obj, meta)
+        out.seconds = time.perf_counter() - out.started
+    return [c[2] for c in computed], warnings
+
+
+def bind_rigify(context, objs, progress: Progress):
+    """Weights from the stored slices to the DEF- bones of the rig Rigify generated from
+    the metarig (one per metarig bone, as the metarig is now); the scan (and its skin)
+    then follows that rig, and Slice Rig's own armature and the metarig are hidden."""
+    def ready(obj):
+        if io.our_metarig(obj) is None:
+            return f"'{obj.name}' has no Slice Rig metarig: use Rigify Metarig first"
+        if io.rigify_rig(obj) is None:
+            return (f"'{obj.name}': its metarig has no generated rig yet: select '{io.our_metarig(obj).name}' "
+                    "and click Generate Rig (Armature properties > Rigify)")
+        if not io.has_skeleton(obj):
+            return f"'{obj.name}' has no stored slices: run Extract Skeleton first"
+        return io.why_not_bindable(obj)
+
+    objs, warnings = _usable(objs, ready)
+    computed = []
+    for i, obj in enumerate(objs):
+        out = Outcome(obj.name)
+        stored = io.load_skeleton(obj)
+        io.check_unchanged(obj, stored)
+        rig = io.rigify_rig(obj)
+        meta = io.read_bones(io.our_metarig(obj))
+        bones = Bones(tuple(DEF + n for n in meta.names), meta.head, meta.tail, meta.parent, meta.connected,
+                      meta.z_axis, meta.chain, meta.deform)
+        missing = [n for n in bones.names if n not in rig.data.bones]
+        if missing:
+            raise SliceRigError(f"'{rig.name}' has no bone {missing[0]} (of {len(missing)} missing): the metarig "
+                                "changed since the rig was generated; generate the rig again, then bind")
+        io.check_groups(obj, bones.names)
+        points = io.read_points(obj)
+        weights = _weights(obj.name, points, stored, bones)
+        old = io.our_skin(obj)
+        skin = _skin(points, weights, io.read_skin(old)) if old is not None else None
+        out.points, out.bones, out.unweighted = len(points), len(bones.names), int(weights.fallback)
+        out.skin = None if skin is None else len(skin.vertices)
+        computed.append((obj, rig, bones, weights, skin, out))
+        progress.overall((i + 1) / len(objs))
+    for obj, rig, bones, weights, skin, out in computed:
+        io.unparent(obj)
+        io.write_weights(obj, rig, bones, weights.bone, weights.weight, context.scene.slice_rig.preserve_volume)
+        _write_skin(context, obj, rig, bones, skin)
+        for made in (io.our_armature(obj), io.our_metarig(obj)):
+            if made is not None:
+                made.hide_set(True)
+        _mark_source(obj, "BOUND")
+        out.note = (f"{out.points} points bound to {out.bones} DEF- bones of '{rig.name}'"
+                    f"{f', {out.unweighted} unweighted' if out.unweighted else ''}"
+                    f"{f', skin surface of {out.skin} vertices' if out.skin else ''}")
         out.seconds = time.perf_counter() - out.started
     return [c[5] for c in computed], warnings
 

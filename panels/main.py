@@ -38,6 +38,9 @@ class VIEW3D_PT_slice_rig_main(bpy.types.Panel):
         col.operator("object.slice_rig_bind", icon="GROUP_VERTEX")
         col.operator("object.slice_rig_rebind", icon="FILE_REFRESH")
         col.operator("object.slice_rig_remove", icon="TRASH")
+        col = layout.column(align=True)
+        col.operator("object.slice_rig_metarig", icon="OUTLINER_OB_ARMATURE")
+        col.operator("object.slice_rig_bind_rigify", icon="CON_ARMATURE")
 
         obj = context.active_object
         if obj is not None:
@@ -53,6 +56,8 @@ class VIEW3D_PT_slice_rig_main(bpy.types.Panel):
                 box.label(text=f"Armature: {source.slice_rig.armature.name}", icon="ARMATURE_DATA")
             if source.slice_rig.skin is not None:
                 box.label(text=f"Skin: {source.slice_rig.skin.name}", icon="MESH_DATA")
+            if source.slice_rig.metarig is not None:
+                box.label(text=f"Metarig: {source.slice_rig.metarig.name}", icon="OUTLINER_OB_ARMATURE")
 
 
 class VIEW3D_PT_slice_rig_advanced(bpy.types.Panel):

@@ -121,6 +121,7 @@ class SLICE_RIG_PG_object(bpy.types.PropertyGroup):
             ("SKELETON", "Skeleton Preview", "The skeleton preview of a scan"),
             ("ARMATURE", "Armature", "The armature Slice Rig built for a scan"),
             ("SKIN", "Skin Surface", "The surface mesh Slice Rig made over a point scan, bound to its armature"),
+            ("METARIG", "Rigify Metarig", "The Rigify metarig Slice Rig wrote from a scan's skeleton"),
         ),
         default="NONE",
     )
@@ -142,6 +143,8 @@ class SLICE_RIG_PG_object(bpy.types.PropertyGroup):
                               description="The skeleton preview object of this scan")
     skin: PointerProperty(name="Skin Surface", type=bpy.types.Object,
                           description="The surface mesh Slice Rig made over this point scan")
+    metarig: PointerProperty(name="Rigify Metarig", type=bpy.types.Object, poll=_is_armature,
+                             description="The Rigify metarig Slice Rig wrote from this object's skeleton")
     modifier: StringProperty(name="Modifier", description="Name of the Armature modifier Slice Rig added")
     parented: BoolProperty(name="Parented", description="Slice Rig parented this object to its armature")
     groups: CollectionProperty(type=SLICE_RIG_PG_group, name="Vertex Groups",

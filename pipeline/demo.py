@@ -47,6 +47,7 @@ CYCLE = 24  # frames of one walk cycle (1 s at 24 fps)
 LEG_SWING = math.radians(25.0)
 TAIL_WAG = math.radians(40.0)
 HEAD_TURN = math.radians(15.0)
+BRANCH_SWAY = math.radians(10.0)
 
 
 def parse(argv) -> argparse.Namespace:
@@ -286,14 +287,13 @@ def save_blend(bpy, path: Path) -> None:
 # ---------------------------------------------------------------------------------- pose
 
 
-def limbs(arm) -> list[list[str]]:
-    """Bone chains from a leaf up to where the tree branches (or to the root)."""
-    out = []
-    for leaf in (b for b in arm.data.bones if not b.children):
-        chain = [leaf]
-        while chain[-1].parent is not None and len(chain[-1].parent.children) == 1:
-            chain.append(chain[-1].parent)
-        out.append([b.name for b in reversed(chain)])
+def chains(arm) -> dict[str, list[str]]:
+    """The armature's deform chains by name base (core/chains.py: "leg_fore.L", "tail",
+    "neck", "branch.03"), each chain's bones in order from the body outwards."""
+    out: dict[str, list[str]] = {}
+    for b in arm.data.bones:
+        if b.use_deform:
+            out.setdefault("neck" if b.name == "head" else b.name.rsplit(".", 1)[0], []).append(b.name)
     return out
 
 
@@ -318,27 +318,22 @@ def _key_rotation(bpy, arm, name: str, axis_world: np.ndarray, angle: float, fra
 
 
 def animate(bpy, obj, arm) -> dict:
-    """A 24-frame cycle: legs (limbs ending lowest) swing in a trot, the thinnest other
-    limb (the tail, if there is one besides the head) wags; a skeleton without a tail
-    branch turns its head instead. Returns what was posed."""
+    """A 24-frame cycle from the chains' names: legs swing in a trot (diagonal pairs), the
+    tail wags, the head (neck) turns; a skeleton with none of these (a plant, a neuron)
+    sways its branches. Returns what was posed."""
     points = world_points(obj)
     long, lateral, up = _body_axes(points)
     centre = points.mean(axis=0)
-    z_lo, z_hi = points[:, 2].min(), points[:, 2].max()
     m = np.array(arm.matrix_world)
 
     def world(v):
         return m[:3, :3] @ np.array(v) + m[:3, 3]
 
-    chains = limbs(arm)
-    tip_z = [world(arm.data.bones[c[-1]].tail_local)[2] for c in chains]
-    legs = [c for c, z in zip(chains, tip_z) if z < z_lo + 0.15 * (z_hi - z_lo)]
-    others = [c for c in chains if c not in legs]
-    tail = head = None
-    if len(others) >= 2:  # head and tail: the tail is the thinner, i.e. has the shorter bones
-        tail = min(others, key=lambda c: np.mean([arm.data.bones[b].length for b in c]))
-    elif others:
-        head = others[0]
+    named = chains(arm)
+    legs = [c for base, c in named.items() if base.split(".")[0].startswith("leg")]
+    tail = named.get("tail")
+    head = named.get("neck")
+    branches = [c for base, c in named.items() if base.startswith("branch")] if not (legs or tail or head) else []
 
     # keys at frames 0, 6, 12, 18 and 24 (= 0 again): the clip runs from 0 to 1 s and loops
     # without a held pose; the scene plays 0..23, so frame 24 (frame 0's pose) never shows twice
@@ -356,8 +351,10 @@ def animate(bpy, obj, arm) -> dict:
                 _key_rotation(bpy, arm, name, up, TAIL_WAG / len(tail) * math.cos(math.pi * k), frame)
         if head is not None:
             _key_rotation(bpy, arm, head[0], up, HEAD_TURN * math.cos(math.pi * k / 2), frame)
+        for branch in branches:
+            _key_rotation(bpy, arm, branch[0], lateral, BRANCH_SWAY * math.cos(math.pi * k / 2), frame)
     scene.frame_set(0)
-    return {"legs": [c[0] for c in legs], "tail": tail or [], "head": head or []}
+    return {"legs": [c[0] for c in legs], "tail": tail or [], "head": head or [], "branches": [c[0] for c in branches]}
 
 
 # -------------------------------------------------------------------------------- output
@@ -450,8 +447,9 @@ def run(args) -> Path:
     posed = animate(bpy, obj, arm)
     print(f"rigged in {time.perf_counter() - start:.1f} s: {len(arm.data.bones)} bones; "
           f"legs {', '.join(posed['legs']) or 'none found'}; "
-          + (f"tail {', '.join(posed['tail'])}" if posed["tail"] else
-             "no tail branch in the skeleton" + (f", head {posed['head'][0]} turns instead" if posed["head"] else "")),
+          f"tail {posed['tail'][0] + '...' if posed['tail'] else 'none found'}; "
+          f"head {posed['head'][-1] if posed['head'] else 'none found'}"
+          + (f"; branches {', '.join(posed['branches'])} sway" if posed["branches"] else ""),
           flush=True)
 
     # glTF and Alembic first: the exporter drops the skin of a mesh that has a Geometry

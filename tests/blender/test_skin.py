@@ -41,7 +41,7 @@ def test_rig_selected_gives_a_point_scan_a_closed_skin_bound_like_its_points(add
     assert np.allclose(vertex_weights(skin)[::50], 1.0, atol=4 / 1024)
 
     # posed, the skin goes where the points go
-    leg = demo.limbs(arm)[1][0]
+    leg = demo.chains(arm)["leg_fore.L"][0]
     pose = arm.pose.bones[leg]
     pose.rotation_mode = "XYZ"
     pose.rotation_euler = (0.6, 0.0, 0.0)

@@ -165,3 +165,80 @@ def test_bad_skeletons_are_reported():
         skeleton_to_bones(nodes, edges, r[:3])
     with pytest.raises(SliceRigError, match="positive"):
         skeleton_to_bones(nodes, edges, r, bone_length=0)
+
+
+# ----------------------------------------------------------------------- what chains are
+
+
+def _turn(deg: float) -> np.ndarray:
+    a = np.radians(deg)
+    return np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+
+
+def _chain_tips(b: Bones) -> dict[str, np.ndarray]:
+    """Name base -> the chain's last bone's tail ("neck" holds the head)."""
+    tips = {}
+    for i, n in enumerate(b.names):
+        if b.deform[i]:
+            tips["neck" if n == "head" else n.rsplit(".", 1)[0]] = b.tail[i]
+    return tips
+
+
+@pytest.mark.parametrize("turn", [0.0, 90.0, 200.0])
+@pytest.mark.parametrize("mirrored", [False, True])
+def test_a_quadrupeds_chains_are_named_for_what_they_are_on_its_own_left_and_right(turn, mirrored):
+    """The sample dog (x forward, y its left, z up), turned about z and mirrored: legs
+    fore and hind on the body's own sides, spine, neck and head, tail."""
+    nodes, edges, radius = truth("quadruped")
+    m = _turn(turn) @ np.diag([1.0, -1.0 if mirrored else 1.0, 1.0])
+    b = skeleton_to_bones(nodes @ m.T, edges, radius)
+    check_structure(b)
+    tips = {k: v @ m for k, v in _chain_tips(b).items()}  # back in the dog's own frame
+    assert set(tips) == {"spine", "neck", "tail", "leg_fore.L", "leg_fore.R", "leg_hind.L", "leg_hind.R"}
+    assert "head" in b.names and sorted(set(b.chain_kind)) == ["head", "leg_fore", "leg_hind", "spine", "tail"]
+    left = -1.0 if mirrored else 1.0  # a mirrored dog's left is at -y of its unmirrored frame
+    for leg in ("leg_fore", "leg_hind"):
+        assert tips[f"{leg}.L"][1] * left > 0 > tips[f"{leg}.R"][1] * left
+        assert tips[f"{leg}.L"][2] < nodes[:, 2].min() + 0.1
+    assert tips["leg_fore.L"][0] > 0 > tips["leg_hind.L"][0]
+    assert tips["neck"][0] > 0.5 and tips["tail"][0] < -0.5
+
+
+def _stick_figure() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A standing figure facing -y (Blender's front view), mid-stride: hips at 1 m,
+    chest at 1.45 m, head up to 1.75 m, arms hanging, the left leg (+x) forward."""
+    parts = [((0, 0, 1.0), (0, 0, 1.45), 0.12), ((0, 0, 1.45), (0, 0, 1.75), 0.09),
+             ((0, 0, 1.45), (0.45, 0.0, 1.0), 0.05), ((0, 0, 1.45), (-0.45, 0.0, 1.0), 0.05),
+             ((0, 0, 1.0), (0.12, -0.25, 0.0), 0.07), ((0, 0, 1.0), (-0.12, 0.15, 0.0), 0.07)]
+    nodes, edges, radius = [], [], []
+    ids = {}
+    for a, b, r in parts:
+        pts = np.linspace(a, b, 21)
+        idx = []
+        for p in pts:
+            key = tuple(np.round(p, 9))
+            if key not in ids:
+                ids[key] = len(nodes)
+                nodes.append(p)
+                radius.append(r)
+            idx.append(ids[key])
+        edges += list(zip(idx[:-1], idx[1:]))
+    return np.array(nodes), np.array(edges), np.array(radius)
+
+
+def test_a_standing_figure_gets_legs_in_a_stride_arms_spine_and_head():
+    b = skeleton_to_bones(*_stick_figure())
+    check_structure(b)
+    tips = _chain_tips(b)
+    assert set(tips) == {"spine", "neck", "arm.L", "arm.R", "leg.L", "leg.R"}, sorted(tips)
+    assert tips["leg.L"][0] > 0 > tips["leg.R"][0] and tips["arm.L"][0] > 0 > tips["arm.R"][0]
+    assert tips["neck"][2] > 1.7  # the head is the top
+
+
+def test_shapes_without_a_body_are_branches():
+    """A tube, a helix, a plant: no mirror plane, so every chain is a numbered branch."""
+    for shape in ("tube", "helix"):
+        b = skeleton_to_bones(*truth(shape))
+        check_structure(b)
+        assert set(b.chain_kind) == {"branch"}
+        assert all(re.fullmatch(r"branch\.\d\d\.\d{3}", n) for n in b.names[1:])

@@ -189,3 +189,42 @@ def test_real_models_that_used_to_break(name):
     assert len(sk.edges) and sk.meta["coverage"] >= 0.5
     # nearly every point has slices (the rest, off every followed part, bind to the nearest bone)
     assert len(sk.point_ptr) == len(scan.points) + 1 and np.mean(np.diff(sk.point_ptr) > 0) > 0.75
+
+
+# ------------------------------------------------------------------ chains named on real scans
+
+_Y_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])  # a y-up file's frame to z-up
+
+
+@pytest.mark.parametrize("name, up, facing, expect", [
+    ("quadruped (sample)", "z", (1, 0, 0), {"leg_fore.L", "leg_fore.R", "leg_hind.L", "leg_hind.R", "spine", "neck", "tail"}),
+    ("wolf.obj", "z", (0, -1, 0), {"leg_fore.L", "leg_fore.R", "leg_hind.L", "leg_hind.R", "spine", "neck", "tail"}),
+    ("horse1.off", "y", (0, -1, 0), {"leg_fore.L", "leg_fore.R", "leg_hind.L", "leg_hind.R", "spine", "neck", "tail"}),
+    ("RiggedFigure.glb", "y", (0, -1, 0), {"leg.L", "leg.R", "arm.L", "arm.R", "neck"}),
+])
+def test_real_scans_chains_are_legs_arms_spine_head_and_tail_on_the_right_side(name, up, facing, expect):
+    """Extracted, then named: each leg (and arm) on the body's own side (its left is
+    up x forward), fore legs nearer the head than hind legs."""
+    from slice_rig.core.bones import skeleton_to_bones
+    from slice_rig.core.samples import quadruped_cloud
+
+    if name.endswith(")"):
+        points, faces = quadruped_cloud(20000).points, None
+    else:
+        if not DATA.is_dir():
+            pytest.skip(f"{DATA} not found (third-party shapes, never in the repo)")
+        scan = read_scan(DATA / name)
+        points, faces = scan.points @ (_Y_UP.T if up == "y" else np.eye(3)), scan.faces
+    sk = extract_skeleton(points, faces=faces)
+    b = skeleton_to_bones(sk.nodes, sk.edges, sk.radius)
+    tips = {}
+    for i, n in enumerate(b.names):
+        if b.deform[i]:
+            tips["neck" if n == "head" else n.rsplit(".", 1)[0]] = b.tail[i]
+    assert expect <= set(tips), f"{name}: chains {sorted(tips)}"
+    left = np.cross((0.0, 0.0, 1.0), facing)
+    for limb in {k.split(".")[0] for k in expect if k.endswith(".L")}:
+        assert (tips[f"{limb}.L"] - tips[f"{limb}.R"]) @ left > 0, f"{name}: {limb}.L is on the body's right"
+    if "leg_fore.L" in expect:
+        assert (tips["leg_fore.L"] - tips["leg_hind.L"]) @ np.asarray(facing, float) > 0, f"{name}: fore legs behind"
+    assert "head" in b.names
