@@ -105,3 +105,21 @@ def test_rigify_generates_the_metarig_of_real_scans(addon, rigify, name, up):
     select_only(obj)
     assert bpy.ops.object.slice_rig_bind_rigify() == {"FINISHED"}
     assert obj.modifiers[obj.slice_rig.modifier].object == meta.data.rigify_target_rig
+    rig = meta.data.rigify_target_rig
+    assert bpy.ops.object.slice_rig_remove() == {"FINISHED"}
+    assert "META-" + obj.name not in bpy.data.objects and obj.slice_rig.metarig is None, "Remove deletes the metarig"
+    assert not obj.vertex_groups and obj.slice_rig.modifier == "" and obj.parent is None
+    assert rig.name in bpy.data.objects, "the generated rig is Rigify's and stays"
+
+
+def test_undo_takes_the_metarig_away(addon, rigify):
+    from test_operators import tube_mesh
+
+    obj = tube_mesh()
+    select_only(obj)
+    assert bpy.ops.object.slice_rig_auto() == {"FINISHED"}
+    bpy.ops.ed.undo_push(message="rigged")
+    assert bpy.ops.object.slice_rig_metarig("EXEC_DEFAULT", True) == {"FINISHED"}
+    assert "META-tube" in bpy.data.objects
+    assert bpy.ops.ed.undo() == {"FINISHED"}
+    assert "META-tube" not in bpy.data.objects and bpy.data.objects["tube"].slice_rig.metarig is None
