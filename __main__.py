@@ -55,7 +55,7 @@ def _cmd_rig(args: argparse.Namespace) -> int:
     from .pipeline import batch
 
     return batch.run(args.inputs, args.out, jobs=args.jobs, animate=args.animate, external=args.allow_external,
-                     up=args.up, points_only=args.points_only, formats=args.formats)
+                     up=args.up, points_only=args.points_only, formats=args.formats, controls=args.controls)
 
 
 def _parser() -> argparse.ArgumentParser:

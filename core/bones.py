@@ -52,6 +52,7 @@ class Bones:
     deform: np.ndarray = field(default=None)  # type: ignore[assignment]
     # what each chain is (core/chains.py): chain_kind[chain[i]] of bone i; () when unknown
     chain_kind: tuple[str, ...] = ()
+    radius: np.ndarray | None = None  # (B,) the skeleton's radius at each bone's middle; None when unknown
 
     def __post_init__(self) -> None:
         if self.deform is None:
@@ -143,7 +144,7 @@ def skeleton_to_bones(nodes: np.ndarray, edges: np.ndarray, radius: np.ndarray, 
             sign = 1.0 if (tree_nodes.mean(axis=0) - pos) @ along >= 0 else -1.0  # towards the body's bulk
             tail = head + sign * along * bone_length * r
             root_index[t] = out.add(["root" if t == 0 else f"root_{t + 1}"], head[None], tail[None], -1, -1,
-                                    _chain_z(head[None], tail[None], (_UP, refs[0])), deform=False)
+                                    _chain_z(head[None], tail[None], (_UP, refs[0])), deform=False, radius=[r])
 
     last_bone = [-1] * len(chains)  # the bone a chain's children hang from
     numbered: dict[str, int] = {}  # bones so far per name base: chains of one base number on
@@ -156,7 +157,9 @@ def skeleton_to_bones(nodes: np.ndarray, edges: np.ndarray, radius: np.ndarray, 
         pts = _resample(chain.points, n + 1)
         bone_names = _bone_names(base[c], n, numbered)
         z = _chain_z(pts[:-1], pts[1:], refs, side[c] == "R")
-        last_bone[c] = out.add(bone_names, pts[:-1], pts[1:], attach, out.chains, z, deform=True)
+        s = _arc(chain.points)
+        mid_r = np.interp((np.arange(n) + 0.5) * s[-1] / n, s, chain.radius)
+        last_bone[c] = out.add(bone_names, pts[:-1], pts[1:], attach, out.chains, z, deform=True, radius=mid_r)
         out.kinds.append(labels.kind[int(np.searchsorted(kept, c))])
         out.chains += 1
     return out.bones(float(np.ptp(nodes, axis=0).max()) or 1.0)
@@ -191,22 +194,22 @@ class _Out:
         self.chains = 0
         self.kinds: list[str] = []
 
-    def add(self, names, head, tail, attach: int, chain: int, z, deform: bool) -> int:
+    def add(self, names, head, tail, attach: int, chain: int, z, deform: bool, radius) -> int:
         """Append a chain hanging from bone `attach`; returns the index of its last bone."""
         n = len(names)
         parent = np.concatenate([[attach], self.count + np.arange(n - 1)])
         self.names.extend(names)
-        self.parts.append((head, tail, parent, np.full(n, chain), z, np.full(n, deform)))
+        self.parts.append((head, tail, parent, np.full(n, chain), z, np.full(n, deform), np.asarray(radius, float)))
         self.count += n
         return self.count - 1
 
     def bones(self, scale: float) -> Bones:
-        head, tail, parent, chain, z, deform = (np.concatenate(x) for x in zip(*self.parts))
+        head, tail, parent, chain, z, deform, radius = (np.concatenate(x) for x in zip(*self.parts))
         parent = parent.astype(np.int64)
         gap = np.linalg.norm(head - tail[np.maximum(parent, 0)], axis=1)
         connected = (parent >= 0) & (gap <= 1e-9 * scale)
         return Bones(tuple(self.names), head, tail, parent, connected, z, chain.astype(np.int64), deform.astype(bool),
-                     tuple(self.kinds))
+                     tuple(self.kinds), radius)
 
 
 # ------------------------------------------------------------------------ input, graph

@@ -459,6 +459,8 @@ def build_armature(context, obj, bones: Bones):
     """Create (or refill, keeping the object, its animation and its parenting) the armature
     of `obj`, with `bones` given in world space."""
     arm = our_armature(obj)
+    if arm is not None:
+        clear_controls(context, arm)
     if arm is None:
         name = f"{obj.name}_rig"
         arm = bpy.data.objects.new(name, bpy.data.armatures.new(name))
@@ -501,6 +503,110 @@ def build_armature(context, obj, bones: Bones):
     return arm
 
 
+COLLECTIONS = ("Controls", "Deform", "Mechanism")  # of an armature with controls; only Controls shown
+
+
+def write_controls(context, arm, controls) -> None:
+    """Add a core.controls.Controls tree (world space) to the armature just built: the
+    bones, Copy Transforms on the deform bones, IK with pole targets, bone collections
+    and custom shapes (widget meshes kept out of every scene, so no exporter sees them)."""
+    to_arm = np.linalg.inv(world_matrix(arm))
+    head, tail = _apply(to_arm, np.array(controls.head)), _apply(to_arm, np.array(controls.tail))
+    z_axis = np.array(controls.z_axis) @ to_arm[:3, :3].T
+    restore = _in_edit_mode(context, arm)
+    try:
+        edit_bones = arm.data.edit_bones
+        for i, name in enumerate(controls.names):
+            eb = edit_bones.new(name)
+            eb.head, eb.tail = Vector(head[i]), Vector(tail[i])
+            eb.use_deform = False
+        for i, name in enumerate(controls.names):
+            eb = edit_bones[name]
+            if controls.parent[i]:
+                eb.parent = edit_bones[controls.parent[i]]
+            eb.align_roll(Vector(z_axis[i]))
+    finally:
+        restore()
+    data = arm.data
+    for name in COLLECTIONS:
+        coll = data.collections.get(name) or data.collections.new(name)
+        coll.is_visible = name == "Controls"
+    deform, made = data.collections["Deform"], set(controls.names)
+    for bone in data.bones:
+        if bone.name not in made:
+            deform.assign(bone)
+    for name, coll in zip(controls.names, controls.collection):
+        data.collections[coll].assign(data.bones[name])
+    pose = arm.pose.bones
+    for bone, source in controls.copy.items():
+        con = pose[bone].constraints.new("COPY_TRANSFORMS")
+        con.name, con.target, con.subtarget = "Slice Rig control", arm, source
+    for ik in controls.ik:
+        con = pose[ik["bone"]].constraints.new("IK")
+        con.name, con.target, con.subtarget = "Slice Rig IK", arm, ik["target"]
+        con.pole_target, con.pole_subtarget, con.pole_angle = arm, ik["pole"], ik["pole_angle"]
+        con.chain_count = ik["chain_count"]
+    shapes = {}
+    for name, shape, size in zip(controls.names, controls.shape, controls.size):
+        if not shape:
+            continue
+        if shape not in shapes:
+            shapes[shape] = _widget(arm, shape)
+        pb = pose[name]
+        pb.custom_shape = shapes[shape]
+        pb.use_custom_shape_bone_size = False
+        pb.custom_shape_scale_xyz = (size, size, size)
+        data.bones[name].show_wire = True
+
+
+def _widget(arm, shape: str):
+    """A unit wire shape (radius 1, around the bone's Y axis), linked to no scene."""
+    name = f"WGT-{arm.name}-{shape}"
+    old = bpy.data.objects.get(name)
+    if old is not None and old.slice_rig.role == "WIDGET":
+        return old
+    a = np.linspace(0.0, 2.0 * np.pi, 24, endpoint=False)
+    circle_xz = np.stack([np.cos(a), np.zeros_like(a), np.sin(a)], 1)
+    if shape == "circle":
+        verts, loops = circle_xz, [circle_xz]
+    elif shape == "square":
+        verts = np.array([[1.0, 0, 1], [-1, 0, 1], [-1, 0, -1], [1, 0, -1]])
+        loops = [verts]
+    else:  # sphere: three great circles
+        loops = [circle_xz, np.stack([np.cos(a), np.sin(a), np.zeros_like(a)], 1),
+                 np.stack([np.zeros_like(a), np.cos(a), np.sin(a)], 1)]
+        verts = np.concatenate(loops)
+    edges, start = [], 0
+    for loop in loops:
+        k = len(loop)
+        edges += [(start + j, start + (j + 1) % k) for j in range(k)]
+        start += k
+    mesh = bpy.data.meshes.new(name)
+    mesh.from_pydata([tuple(v) for v in verts], edges, [])
+    obj = bpy.data.objects.new(name, mesh)
+    obj.slice_rig.role = "WIDGET"
+    obj.slice_rig.source = arm
+    return obj
+
+
+def _remove_widgets(arm) -> None:
+    for pb in arm.pose.bones:
+        shape = pb.custom_shape
+        if shape is not None and shape.slice_rig.role == "WIDGET":
+            pb.custom_shape = None
+            if shape.users == 0:
+                _delete(shape)
+
+
+def clear_controls(context, arm) -> None:
+    """An armature about to be refilled loses its collections and widgets too."""
+    _remove_widgets(arm)
+    for name in COLLECTIONS:
+        coll = arm.data.collections.get(name)
+        if coll is not None:
+            arm.data.collections.remove(coll)
+
+
 def read_bones(arm) -> Bones:
     """The armature's bones as they are now (after the user's edits), in world space."""
     bones = arm.data.bones
@@ -540,6 +646,7 @@ def remove_armature(obj) -> None:
     arm = our_armature(obj)
     unparent(obj)
     if arm is not None:
+        _remove_widgets(arm)
         _delete(arm)
     obj.slice_rig.armature = None
 

@@ -15,6 +15,7 @@ from typing import Callable
 import numpy as np
 
 from ..core.bones import Bones, skeleton_to_bones
+from ..core.controls import Controls, basic_controls
 from ..core.metarig import DEF, metarig
 from ..core.errors import Cancelled, SliceRigError
 from ..core.skeleton import extract_skeleton
@@ -223,6 +224,7 @@ class _Scan:
     out: Outcome
     skeleton: object = None
     bones: Bones | None = None
+    controls: Controls | None = None
     weights: object = None
     wants_skin: bool = False
     skin: _Skin | None = None
@@ -244,6 +246,7 @@ class Job:
         self.params = settings.skeleton_params()
         self.params.check()
         self.bone_length = float(settings.bone_length)
+        self.controls = settings.controls == "BASIC"
         self.rig = rig
         self.scans = []
         for obj in objs:
@@ -281,6 +284,7 @@ class Job:
             scan.out.thickness = sk.meta["thickness"]
             if self.rig:
                 scan.bones = _bones(scan.name, sk.nodes, sk.edges, sk.radius, self.bone_length)
+                scan.controls = basic_controls(scan.bones) if self.controls else None
                 scan.weights = _weights(scan.name, scan.points, sk, scan.bones)
                 scan.out.bones, scan.out.unweighted = len(scan.bones.names), int(scan.weights.fallback)
                 if scan.wants_skin:
@@ -317,7 +321,7 @@ class Job:
             io.write_preview(context, obj, io.load_skeleton(obj))
             if self.rig:
                 io.remove_weights(obj)
-                arm = io.build_armature(context, obj, scan.bones)
+                arm = _armature(context, obj, scan.bones, scan.controls)
                 io.write_weights(obj, arm, scan.bones, scan.weights.bone, scan.weights.weight,
                                  context.scene.slice_rig.preserve_volume)
                 _write_skin(context, obj, arm, scan.bones, scan.skin)
@@ -349,16 +353,25 @@ def build(context, objs, settings, progress: Progress):
         stored = io.load_skeleton(obj)
         io.check_unchanged(obj, stored)
         bones = _bones(obj.name, stored.nodes, stored.edges, stored.radius, settings.bone_length)
+        controls = basic_controls(bones) if settings.controls == "BASIC" else None
         out.nodes, out.junctions, out.bones = len(stored.nodes), _junctions(stored.edges, len(stored.nodes)), len(bones.names)
-        computed.append((obj, bones, out))
+        computed.append((obj, bones, controls, out))
         progress.overall((i + 1) / len(objs))
-    for obj, bones, out in computed:
+    for obj, bones, controls, out in computed:
         io.remove_skin(obj)
         io.remove_weights(obj)
-        io.build_armature(context, obj, bones)
+        _armature(context, obj, bones, controls)
         _mark_source(obj, "BUILT")
         out.seconds = time.perf_counter() - out.started
-    return [c[2] for c in computed], warnings
+    return [c[3] for c in computed], warnings
+
+
+def _armature(context, obj, bones: Bones, controls: Controls | None):
+    """The deform armature, and its control tree when asked for (core/controls.py)."""
+    arm = io.build_armature(context, obj, bones)
+    if controls is not None:
+        io.write_controls(context, arm, controls)
+    return arm
 
 
 def bind(context, objs, progress: Progress, rebind: bool = False):

@@ -79,6 +79,14 @@ class SLICE_RIG_PG_settings(bpy.types.PropertyGroup):
                         "glTF, FBX and game engines skin linearly, so with it on an exported pose no longer "
                         "matches Blender's",
             default=False),
+        "controls": EnumProperty(
+            name="Controls",
+            description="What the armature gets besides its deform bones",
+            items=(("NONE", "Deform Only", "The deform skeleton and one root bone: pose the bones themselves"),
+                   ("BASIC", "Basic Controls", "A control tree the deform bones follow: root, body, IK feet with "
+                                               "knee poles, FK spine, neck, tail and branches; bone collections "
+                                               "Controls, Deform and Mechanism (only Controls shown)")),
+            default="NONE"),
         "skin_surface": BoolProperty(
             name="Skin Surface",
             description="For a scan without faces (a point cloud), also make a closed surface mesh over the points, "
@@ -122,6 +130,7 @@ class SLICE_RIG_PG_object(bpy.types.PropertyGroup):
             ("ARMATURE", "Armature", "The armature Slice Rig built for a scan"),
             ("SKIN", "Skin Surface", "The surface mesh Slice Rig made over a point scan, bound to its armature"),
             ("METARIG", "Rigify Metarig", "The Rigify metarig Slice Rig wrote from a scan's skeleton"),
+            ("WIDGET", "Control Shape", "A custom shape of a control bone (linked to no scene)"),
         ),
         default="NONE",
     )

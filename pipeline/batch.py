@@ -155,7 +155,7 @@ def parse_formats(text: str) -> tuple[str, ...]:
 
 
 def rig_file(path: str, out: str, animate: bool = False, external: bool = False, up: str = "auto",
-             points_only: bool = False, formats=DEFAULT_FORMATS) -> Result:
+             points_only: bool = False, formats=DEFAULT_FORMATS, controls: str = "none") -> Result:
     """Rig one scan in an empty factory scene (its `up` axis turned to Blender's +Z) and
     write <stem>.json (the skeleton in the file's own frame, as `skeleton` writes it) and
     the `formats` (.glb, .fbx, .abc, .blend) to the folder `out`. Never raises for a bad
@@ -175,7 +175,7 @@ def rig_file(path: str, out: str, animate: bool = False, external: bool = False,
             from ..operators import blender_io
 
             obj = load_scan(bpy, path, 0, external=external, up=up)
-            arm = auto_rig(bpy, obj, skin=not points_only)
+            arm = auto_rig(bpy, obj, skin=not points_only, controls=controls)
             if animate:
                 walk_cycle(bpy, obj, arm)
             result.bones, result.points = len(arm.data.bones), len(obj.data.vertices)
@@ -403,12 +403,16 @@ def _sigterm_interrupts():
 
 
 def run(inputs, out, jobs: int | None = None, animate: bool = False, external: bool = False, up: str = "auto",
-        points_only: bool = False, formats=DEFAULT_FORMATS, echo=print) -> int:
+        points_only: bool = False, formats=DEFAULT_FORMATS, controls: str = "none", echo=print) -> int:
     """Rig every scan of `inputs` into the folder `out`; 0 if all were rigged, else 1.
     KeyboardInterrupt (Ctrl-C, SIGTERM) propagates once the workers are gone."""
     jobs = (os.cpu_count() or 1) if jobs is None else jobs
     if jobs < 1:
         raise SliceRigError("--jobs needs a number >= 1")
+    from .demo import CONTROL_CHOICES
+
+    if controls not in CONTROL_CHOICES:
+        raise SliceRigError(f"--controls must be one of {', '.join(CONTROL_CHOICES)}; got {controls!r}")
     formats = parse_formats(formats) if isinstance(formats, str) else tuple(formats)
     files = collect(inputs)
     out_dir = Path(out).resolve()
@@ -429,7 +433,7 @@ def run(inputs, out, jobs: int | None = None, animate: bool = False, external: b
     if todo:
         with _sigterm_interrupts():
             options = {"animate": animate, "external": external, "up": up, "points_only": points_only,
-                       "formats": formats}
+                       "formats": formats, "controls": controls}
             _Batch(todo, out_dir, options, report).run(min(jobs, len(todo)))
     return 1 if failed else 0
 
@@ -443,7 +447,7 @@ def add_arguments(parser) -> None:
                         help="files rigged at once in worker processes (default: the number of CPUs)")
     parser.add_argument("--animate", action="store_true",
                         help="give every rig the demo's 24-frame cycle (legs swing, tail wags)")
-    from .demo import UP_CHOICES  # numpy and core only: no bpy at parse time
+    from .demo import CONTROL_CHOICES, UP_CHOICES  # numpy and core only: no bpy at parse time
 
     parser.add_argument("--up", choices=UP_CHOICES, default="auto",
                         help="the scans' up axis, turned to Blender's +Z (auto: y for OBJ and glTF, the file's z "
@@ -455,6 +459,10 @@ def add_arguments(parser) -> None:
                         help=f"what to write besides the skeleton .json: a comma-separated list of {', '.join(FORMATS)} "
                              f"(default {','.join(DEFAULT_FORMATS)}); fbx is for Unity and Unreal: deform bones only, "
                              "scale and axes as they import it")
+    parser.add_argument("--controls", choices=CONTROL_CHOICES, default="none",
+                        help="none (default): the deform bones and one root; basic: also a control tree the deform "
+                             "bones follow (root, body, IK feet with knee poles, FK spine, neck, tail, branches; "
+                             "exports still carry the deform bones only)")
     parser.add_argument("--points-only", action="store_true",
                         help="no skin surface for point scans: the .glb and .abc carry the points themselves "
                              "(a glTF POINTS primitive, which engines and web viewers do not deform)")
@@ -472,7 +480,7 @@ def script_main(argv: list[str]) -> int:
     args = parser.parse_args(argv)
     try:
         return run(args.inputs, args.out, jobs=args.jobs, animate=args.animate, external=args.allow_external,
-                   up=args.up, points_only=args.points_only, formats=args.formats)
+                   up=args.up, points_only=args.points_only, formats=args.formats, controls=args.controls)
     except SliceRigError as ex:
         print(f"error: {ex}", file=sys.stderr)
         return 2

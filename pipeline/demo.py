@@ -37,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core.controls import CTRL
 from ..core.errors import SliceRigError
 from ..core.pointio import SUFFIXES
 
@@ -62,6 +63,9 @@ def parse(argv) -> argparse.Namespace:
     ap.add_argument("--no-render", action="store_true", help="skip the preview images")
     ap.add_argument("--points-only", action="store_true",
                     help="no skin surface for a point scan: export its points (a glTF POINTS primitive)")
+    ap.add_argument("--controls", choices=CONTROL_CHOICES, default="basic",
+                    help="basic (default here): root, body, IK feet with knee poles, FK spine, neck and tail, "
+                         "which the cycle keys; none: the deform bones only")
     return ap.parse_args(argv)
 
 
@@ -108,6 +112,7 @@ UP_ROTATIONS = {
     "x": np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]]),
 }
 UP_CHOICES = ("auto", "x", "y", "z")
+CONTROL_CHOICES = ("none", "basic")  # the armature's Controls setting (core/controls.py)
 
 
 def file_up(path: str | None, up: str = "auto") -> str:
@@ -222,10 +227,13 @@ def addon_session(bpy):
         unregister()
 
 
-def auto_rig(bpy, obj, skin: bool = True):
+def auto_rig(bpy, obj, skin: bool = True, controls: str = "none"):
     """Rig Selected on `obj` through bpy.ops, like the sidebar button (with `skin`, a point
-    scan also gets its skin surface); returns the armature."""
+    scan also gets its skin surface; `controls` one of CONTROL_CHOICES); returns the armature."""
+    if controls not in CONTROL_CHOICES:
+        raise SliceRigError(f"Unknown controls {controls!r}: use one of {', '.join(CONTROL_CHOICES)}")
     bpy.context.scene.slice_rig.skin_surface = skin
+    bpy.context.scene.slice_rig.controls = controls.upper()
     select(bpy, [obj])
     result = bpy.ops.object.slice_rig_auto()
     if result != {"FINISHED"}:
@@ -239,13 +247,25 @@ def exported(obj):
 
 
 def export_glb(bpy, obj, arm, path: Path) -> None:
-    """glTF binary of the skinned scan (and its animation, if any): its skin surface, or a
-    vertex-only mesh as a skinned POINTS primitive ("Loose Points"). Call it before adding
+    """glTF binary of the skinned scan (and its animation, if any, sampled through the
+    controls' constraints): its skin surface, or a vertex-only mesh as a skinned POINTS
+    primitive ("Loose Points"), and the deform bones under the root. Call it before adding
     a Geometry Nodes modifier: the exporter drops the skin of such a mesh."""
     mesh = exported(obj)
     select(bpy, [mesh, arm])
-    bpy.ops.export_scene.gltf(filepath=str(path), export_format="GLB", use_selection=True,
-                              use_mesh_vertices=len(mesh.data.polygons) == 0, export_animations=True)
+    # deform bones only (no controls, no mechanism) and the one root: glTF's "deform bones
+    # only" drops every bone that does not deform, so the root deforms while it writes (it
+    # has no vertex group, so no vertex follows it)
+    roots = [b for b in arm.data.bones if b.parent is None and not b.use_deform and any(c.use_deform for c in b.children)]
+    for b in roots:
+        b.use_deform = True
+    try:
+        bpy.ops.export_scene.gltf(filepath=str(path), export_format="GLB", use_selection=True,
+                                  use_mesh_vertices=len(mesh.data.polygons) == 0, export_animations=True,
+                                  export_def_bones=True)
+    finally:
+        for b in roots:
+            b.use_deform = False
 
 
 def export_fbx(bpy, obj, arm, path: Path) -> None:
@@ -317,10 +337,22 @@ def _key_rotation(bpy, arm, name: str, axis_world: np.ndarray, angle: float, fra
     pb.keyframe_insert("rotation_quaternion", frame=frame)
 
 
+def _key_location(arm, name: str, offset_world: np.ndarray, frame: int) -> None:
+    """Key bone `name` moved by `offset_world` from its rest place."""
+    from mathutils import Matrix, Vector
+
+    pb = arm.pose.bones[name]
+    offset = arm.matrix_world.inverted().to_3x3() @ Vector(offset_world)
+    pb.matrix = Matrix.Translation(offset) @ pb.bone.matrix_local
+    pb.keyframe_insert("location", frame=frame)
+
+
 def animate(bpy, obj, arm) -> dict:
     """A 24-frame cycle from the chains' names: legs swing in a trot (diagonal pairs), the
     tail wags, the head (neck) turns; a skeleton with none of these (a plant, a neuron)
-    sways its branches. Returns what was posed."""
+    sways its branches. With controls (core/controls.py) the controls are keyed: each IK
+    foot steps forward and back along the body, lifted while it moves forward, and the FK
+    controls turn as the bones would. Returns what was posed."""
     points = world_points(obj)
     long, lateral, up = _body_axes(points)
     centre = points.mean(axis=0)
@@ -340,19 +372,29 @@ def animate(bpy, obj, arm) -> dict:
     scene = bpy.context.scene
     scene.frame_start, scene.frame_end = 0, CYCLE - 1
     scene.render.fps = 24
+    def posable(name: str) -> str:  # the FK control a deform bone follows, if it has one
+        return CTRL + name if CTRL + name in arm.pose.bones else name
+
     for k in range(5):
         frame = k * CYCLE // 4
         for leg in legs:
             foot = world(arm.data.bones[leg[-1]].tail_local) - centre  # a leg may start on the spine
             phase = np.sign(foot @ long) * np.sign(foot @ lateral) or 1.0  # a trot: diagonal pairs
-            _key_rotation(bpy, arm, leg[0], lateral, phase * LEG_SWING * math.cos(math.pi * k / 2), frame)
+            stem, _, side = leg[0].rsplit(".", 1)[0].partition(".")
+            ik = f"{CTRL}{stem}_ik" + (f".{side}" if side else "")
+            if ik in arm.pose.bones:
+                reach = math.sin(LEG_SWING) * sum(arm.data.bones[b].length for b in leg)
+                lift = 0.15 * sum(arm.data.bones[b].length for b in leg) * max(0.0, phase * math.sin(math.pi * k / 2))
+                _key_location(arm, ik, -long * phase * reach * math.cos(math.pi * k / 2) + up * lift, frame)
+            else:
+                _key_rotation(bpy, arm, leg[0], lateral, phase * LEG_SWING * math.cos(math.pi * k / 2), frame)
         if tail is not None:
             for name in tail:
-                _key_rotation(bpy, arm, name, up, TAIL_WAG / len(tail) * math.cos(math.pi * k), frame)
+                _key_rotation(bpy, arm, posable(name), up, TAIL_WAG / len(tail) * math.cos(math.pi * k), frame)
         if head is not None:
-            _key_rotation(bpy, arm, head[0], up, HEAD_TURN * math.cos(math.pi * k / 2), frame)
+            _key_rotation(bpy, arm, posable(head[0]), up, HEAD_TURN * math.cos(math.pi * k / 2), frame)
         for branch in branches:
-            _key_rotation(bpy, arm, branch[0], lateral, BRANCH_SWAY * math.cos(math.pi * k / 2), frame)
+            _key_rotation(bpy, arm, posable(branch[0]), lateral, BRANCH_SWAY * math.cos(math.pi * k / 2), frame)
     scene.frame_set(0)
     return {"legs": [c[0] for c in legs], "tail": tail or [], "head": head or [], "branches": [c[0] for c in branches]}
 
@@ -443,7 +485,7 @@ def run(args) -> Path:
     vertex_only = len(obj.data.polygons) == 0
     print(f"scan: {name}, {n} points{' (vertex-only)' if vertex_only else ''}", flush=True)
 
-    arm = auto_rig(bpy, obj, skin=not args.points_only)
+    arm = auto_rig(bpy, obj, skin=not args.points_only, controls=args.controls)
     posed = animate(bpy, obj, arm)
     print(f"rigged in {time.perf_counter() - start:.1f} s: {len(arm.data.bones)} bones; "
           f"legs {', '.join(posed['legs']) or 'none found'}; "

@@ -126,9 +126,11 @@ def test_formats_pick_the_outputs_and_the_fbx_holds_the_deform_bones_at_scale(sc
     """`--formats glb,fbx`: the .json, .glb and .fbx only. The FBX, read back by Blender's
     importer, has the deform bones and one root (on the ground under the body, not a
     spike out of it), the skin bound to them, the scan's size in metres (scale 1 on every
-    object) and the animation."""
+    object) and the animation. With --controls basic the exports still hold the deform
+    bones only."""
     out = tmp_path / "out"
-    run = _rig(scans / "y_branch.ply", "--out", out, "--jobs", 1, "--formats", "glb,fbx", "--animate")
+    run = _rig(scans / "y_branch.ply", "--out", out, "--jobs", 1, "--formats", "glb,fbx", "--animate",
+               "--controls", "basic")
     assert run.returncode == 0, run.stdout + run.stderr
     assert sorted(p.name for p in out.iterdir()) == ["y_branch.fbx", "y_branch.glb", "y_branch.json"]
     bones = len(json.loads((out / "y_branch.json").read_text())["nodes"])
@@ -139,6 +141,9 @@ def test_formats_pick_the_outputs_and_the_fbx_holds_the_deform_bones_at_scale(sc
     (mesh,) = [o for o in bpy.data.objects if o.type == "MESH"]
     roots = [b for b in arm.data.bones if b.parent is None]
     assert [b.name for b in roots] == ["root"], "one root, the parent of every chain"
+    assert not any(b.name.startswith(("CTRL-", "MCH-")) for b in arm.data.bones), "no controls in the FBX"
+    glb_nodes = {n.get("name", "") for n in glb_json(out / "y_branch.glb")["nodes"]}
+    assert "root" in glb_nodes and not any(n.startswith(("CTRL-", "MCH-")) for n in glb_nodes), "nor in the glTF"
     assert {g.name for g in mesh.vertex_groups} <= {b.name for b in arm.data.bones} and len(mesh.vertex_groups) >= 3
     assert all(tuple(o.scale) == pytest.approx((1, 1, 1)) for o in (arm, mesh))
     co = np.empty(len(mesh.data.vertices) * 3, np.float32)
