@@ -184,6 +184,42 @@ def _bone_names(base: str, n: int, numbered: dict[str, int]) -> list[str]:
     return names + ["head"] if base == "head" else names
 
 
+# The six ways to stand a scan up: rotations taking each scene axis direction to +Z.
+_UPRIGHT = {
+    "+z": np.eye(3), "-z": np.diag([1.0, -1.0, -1.0]),
+    "+y": np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]),
+    "-y": np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]),
+    "+x": np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]]),
+    "-x": np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]]),
+}
+STAND_MARGIN = 1.0  # another up must stand the skeleton better by this many full legs
+
+
+def standing(bones: Bones) -> float:
+    """How well the skeleton stands on legs, z up: the sum over the legs (core/chains.py:
+    limbs that reach the ground) of how straight down they hang (drop / length, <= 1)."""
+    total = 0.0
+    for c, kind in enumerate(bones.chain_kind):
+        if kind.startswith("leg"):
+            idx = np.flatnonzero(bones.chain == c)
+            length = float(np.linalg.norm(bones.tail[idx] - bones.head[idx], axis=1).sum())
+            total += max(0.0, float(bones.head[idx[0], 2] - bones.tail[idx[-1], 2])) / max(length, 1e-300)
+    return total
+
+
+def upright_rotation(nodes: np.ndarray, edges: np.ndarray, radius: np.ndarray) -> tuple[str, np.ndarray] | None:
+    """(axis, rotation) that stands the skeleton on its legs when its current z-up does
+    not: of the six axis directions taken as up, the one whose legs hang straightest down
+    (`standing`), if it beats the current up by STAND_MARGIN legs; else None. A
+    four-legged scan stored lying, upside down or with another up axis is stood on its
+    feet; a figure lying on its back stays (its legs do not hang)."""
+    score = {axis: standing(skeleton_to_bones(nodes @ r.T, edges, radius)) for axis, r in _UPRIGHT.items()}
+    best = max(score, key=lambda a: (score[a], a == "+z"))
+    if score[best] < score["+z"] + STAND_MARGIN:
+        return None
+    return best, _UPRIGHT[best]
+
+
 class _Out:
     """Bones collected chain by chain, each chain's bones parented in a row."""
 

@@ -82,12 +82,14 @@ class Result:
     points: int = 0
     seconds: float = 0.0
     error: str | None = None
+    note: str = ""  # e.g. which of the file's axes became up
 
     def line(self, done: int, total: int) -> str:
         name = Path(self.path).name
         if self.error is not None:
             return f"FAILED {name}: {self.error}"
-        return f"[{done}/{total}] {name}: {self.bones} bones, {self.points} points, {self.seconds:.1f} s"
+        return (f"[{done}/{total}] {name}: {self.bones} bones, {self.points} points, {self.seconds:.1f} s"
+                + (f"; {self.note}" if self.note else ""))
 
 
 def collect(inputs) -> list[Path]:
@@ -163,8 +165,7 @@ def rig_file(path: str, out: str, animate: bool = False, external: bool = False,
     import bpy
 
     from ..core.pointio import write_skeleton_json
-    from .demo import (UP_ROTATIONS, addon_session, animate as walk_cycle, auto_rig, export_abc, export_fbx,
-                       export_glb, file_up, load_scan, save_blend)
+    from .demo import addon_session, animate as walk_cycle, export_abc, export_fbx, export_glb, rig_scan, save_blend
 
     start = time.perf_counter()
     result = Result(path)
@@ -174,13 +175,13 @@ def rig_file(path: str, out: str, animate: bool = False, external: bool = False,
         with _stdout_to_stderr(), addon_session(bpy):
             from ..operators import blender_io
 
-            obj = load_scan(bpy, path, 0, external=external, up=up)
-            arm = auto_rig(bpy, obj, skin=not points_only, controls=controls)
+            obj, arm, rotation, result.note = rig_scan(bpy, path, 0, external=external, up=up, skin=not points_only,
+                                                       controls=controls)
             if animate:
                 walk_cycle(bpy, obj, arm)
             result.bones, result.points = len(arm.data.bones), len(obj.data.vertices)
             stored = blender_io.load_skeleton(obj)  # scene = R @ file, so file = scene @ R (rows)
-            in_file = stored.nodes @ UP_ROTATIONS[file_up(path, up)]
+            in_file = stored.nodes @ rotation
             write_skeleton_json(out_dir / f"{stem}.json", SimpleNamespace(nodes=in_file, edges=stored.edges,
                                                                           radius=stored.radius))
             # the exports before the .blend, as in the demo

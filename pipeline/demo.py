@@ -123,9 +123,10 @@ def file_up(path: str | None, up: str = "auto") -> str:
     return "y" if path is not None and Path(path).suffix.lower() in (".obj", ".glb", ".gltf") else "z"
 
 
-def load_scan(bpy, path: str | None, n_points: int, external: bool = False, up: str = "auto"):
+def load_scan(bpy, path: str | None, n_points: int, external: bool = False, up: str = "auto",
+              rotation: np.ndarray | None = None):
     """The scan as one mesh object in an empty scene, its `up` axis (see file_up) turned to
-    Blender's +Z: scene coordinates are UP_ROTATIONS[file_up(path, up)] @ the file's.
+    Blender's +Z: scene coordinates are `rotation` (default UP_ROTATIONS[file_up(path, up)]) @ the file's.
     Every file is read by Slice Rig's own reader first, even one Blender's importer then
     loads (for its UVs, materials and normals): a damaged file, NaN coordinates (which the
     importers would turn into the origin), a pipe or a file named outside the scan's
@@ -143,7 +144,8 @@ def load_scan(bpy, path: str | None, n_points: int, external: bool = False, up: 
         raise SliceRigError(f"Cannot read {p.name}: use one of {known}")
     if up not in UP_CHOICES:
         raise SliceRigError(f"Unknown up axis {up!r}: use one of {', '.join(UP_CHOICES)}")
-    rotation = UP_ROTATIONS[file_up(path, up)]
+    if rotation is None:
+        rotation = UP_ROTATIONS[file_up(path, up)]
     scan = read_scan(p, external=external)
     if ext in POINT_FILES:
         return link_cloud(bpy, p.stem, scan.points @ rotation.T, scan.faces)
@@ -225,6 +227,35 @@ def addon_session(bpy):
         yield
     finally:
         unregister()
+
+
+def rig_scan(bpy, path: str | None, n_points: int, external: bool = False, up: str = "auto", skin: bool = True,
+             controls: str = "none"):
+    """Load and rig a scan: (object, armature, rotation, note). Scene coordinates are
+    `rotation` @ the file's. With `up` auto, a scan whose skeleton stands on its legs far
+    better with another axis up (core/bones.upright_rotation: a four-legged scan stored
+    lying, upside down or against its format's convention) is turned that way and rigged
+    again; `note` then says which of the file's axes became up."""
+    rotation = UP_ROTATIONS[file_up(path, up)]
+    obj = load_scan(bpy, path, n_points, external=external, rotation=rotation)
+    arm = auto_rig(bpy, obj, skin=skin, controls=controls)
+    note = ""
+    if up == "auto" and path is not None:
+        from ..core.bones import upright_rotation
+        from ..operators import blender_io
+
+        stored = blender_io.load_skeleton(obj)
+        found = upright_rotation(stored.nodes, stored.edges, stored.radius)
+        if found is not None:
+            rotation = found[1] @ rotation
+            up_in_file = rotation.T @ np.array([0.0, 0.0, 1.0])
+            k = int(np.argmax(np.abs(up_in_file)))
+            note = f"stood on its legs: the file's {'+' if up_in_file[k] > 0 else '-'}{'xyz'[k]} axis is up"
+            blender_io.remove_all(obj)
+            bpy.data.objects.remove(obj)
+            obj = load_scan(bpy, path, n_points, external=external, rotation=rotation)
+            arm = auto_rig(bpy, obj, skin=skin, controls=controls)
+    return obj, arm, rotation, note
 
 
 def auto_rig(bpy, obj, skin: bool = True, controls: str = "none"):
@@ -479,13 +510,13 @@ def run(args) -> Path:
     out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
-    obj = load_scan(bpy, args.scan, args.points, up=args.up)
+    obj, arm, _, note = rig_scan(bpy, args.scan, args.points, up=args.up, skin=not args.points_only,
+                                 controls=args.controls)
     name = obj.name
     n = len(obj.data.vertices)
     vertex_only = len(obj.data.polygons) == 0
-    print(f"scan: {name}, {n} points{' (vertex-only)' if vertex_only else ''}", flush=True)
-
-    arm = auto_rig(bpy, obj, skin=not args.points_only, controls=args.controls)
+    print(f"scan: {name}, {n} points{' (vertex-only)' if vertex_only else ''}" + (f"; {note}" if note else ""),
+          flush=True)
     posed = animate(bpy, obj, arm)
     print(f"rigged in {time.perf_counter() - start:.1f} s: {len(arm.data.bones)} bones; "
           f"legs {', '.join(posed['legs']) or 'none found'}; "

@@ -169,3 +169,25 @@ def test_without_animation_the_point_cache_is_the_rest_pose(scans, tmp_path):
     (rest,) = _alembic_frames(out / "tube.abc", (1,))
     sample = make_sample("tube", "clean", 4000).points
     assert np.abs(np.sort(rest, axis=0) - np.sort(sample, axis=0)).max() < 1e-4
+
+
+def test_up_auto_stands_a_four_legged_scan_on_its_feet(tmp_path):
+    """The sample dog written lying with its up along the file's +y (a PLY is taken as
+    stored, z up): `--up auto` finds that its legs hang down only with +y up, turns it and
+    rigs it again; the .json skeleton stays in the file's own frame."""
+    from slice_rig.pipeline.demo import UP_ROTATIONS
+
+    points = make_sample("quadruped", "clean", 8000).points
+    in_file = points @ UP_ROTATIONS["y"]  # scene = R @ file, so these rows are the file's
+    write_ply(tmp_path / "dog.ply", in_file)
+    out = tmp_path / "out"
+    run = _rig(tmp_path / "dog.ply", "--out", out, "--jobs", 1, "--formats", "blend", timeout=300)
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert "stood on its legs: the file's +y axis is up" in run.stdout
+    nodes = np.array(json.loads((out / "dog.json").read_text())["nodes"])
+    lo, hi = in_file.min(axis=0), in_file.max(axis=0)
+    assert np.all(nodes >= lo - 0.05) and np.all(nodes <= hi + 0.05), "the skeleton is in the file's frame"
+    bpy.ops.wm.open_mainfile(filepath=str(out / "dog.blend"))
+    (arm,) = [o for o in bpy.data.objects if o.type == "ARMATURE"]
+    feet = [b for b in arm.data.bones if b.name.startswith("leg_") and not b.children]
+    assert len(feet) == 4 and all((arm.matrix_world @ b.tail_local).z < 0.05 for b in feet), "it stands on four feet"
