@@ -293,9 +293,14 @@ def _link_visible(context, new_obj, like) -> None:
         context.scene.collection.objects.link(new_obj)
 
 
+PREVIEW_COLOUR = (1.0, 0.45, 0.05, 1.0)  # orange: reads over a grey cloud and a grey background
+PREVIEW_TUBE = 0.12  # the preview's tubes are this many of the skeleton's median radius thick
+
+
 def write_preview(context, obj, stored: Stored):
-    """A non-rendering wire mesh: the skeleton tree (its first vertices and edges) and one
-    loose vertex per slice centre, with the radius as a point attribute."""
+    """The skeleton preview: a mesh of the skeleton tree (its first vertices and edges) and
+    one loose vertex per slice centre, with the radius as a point attribute, drawn as thin
+    orange tubes in front of everything (a Geometry Nodes modifier), never rendered."""
     remove_preview(obj)
     name = f"{obj.name}_skeleton"
     mesh = bpy.data.meshes.new(name)
@@ -310,28 +315,60 @@ def write_preview(context, obj, stored: Stored):
     node.data.foreach_set("value", np.arange(len(co)) < len(stored.nodes))
     mesh.update()
     preview = bpy.data.objects.new(name, mesh)
-    preview.display_type = "WIRE"
     preview.show_in_front = True
     preview.hide_render = True
     preview.slice_rig.role = "SKELETON"
     preview.slice_rig.source = obj
+    thickness = PREVIEW_TUBE * float(np.median(stored.radius)) if len(stored.radius) else 0.0
+    mod = preview.modifiers.new("Skeleton Tubes", "NODES")
+    mod.node_group = _tubes(thickness)
+    mesh.materials.append(_preview_material())
     _link_visible(context, preview, obj)
     obj.slice_rig.skeleton = preview
     return preview
 
 
-def hide_preview(obj) -> None:
-    """Hide the skeleton preview once the scan is bound (as H does; Alt+H shows it): it
-    does not follow a pose, and the armature now shows the skeleton."""
-    preview = obj.slice_rig.skeleton
-    if preview is not None and preview.slice_rig.role == "SKELETON" and preview.name in bpy.context.view_layer.objects:
-        preview.hide_set(True)
+def _tubes(radius: float):
+    """Geometry Nodes: the mesh's edges as tubes of `radius`, with the mesh's material."""
+    name = "Slice Rig Skeleton Tubes"
+    group = bpy.data.node_groups.new(name, "GeometryNodeTree")
+    group.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
+    group.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
+    gin, gout = group.nodes.new("NodeGroupInput"), group.nodes.new("NodeGroupOutput")
+    to_curve = group.nodes.new("GeometryNodeMeshToCurve")
+    profile = group.nodes.new("GeometryNodeCurvePrimitiveCircle")
+    profile.inputs["Resolution"].default_value = 6
+    profile.inputs["Radius"].default_value = radius
+    to_mesh = group.nodes.new("GeometryNodeCurveToMesh")
+    material = group.nodes.new("GeometryNodeSetMaterial")
+    material.inputs["Material"].default_value = _preview_material()
+    group.links.new(gin.outputs[0], to_curve.inputs["Mesh"])
+    group.links.new(to_curve.outputs["Curve"], to_mesh.inputs["Curve"])
+    group.links.new(profile.outputs["Curve"], to_mesh.inputs["Profile Curve"])
+    group.links.new(to_mesh.outputs["Mesh"], material.inputs["Geometry"])
+    group.links.new(material.outputs["Geometry"], gout.inputs[0])
+    return group
+
+
+def _preview_material():
+    name = "Slice Rig Skeleton"
+    mat = bpy.data.materials.get(name)
+    if mat is None:
+        mat = bpy.data.materials.new(name)
+        mat.diffuse_color = PREVIEW_COLOUR  # Solid shading's colour
+    return mat
 
 
 def remove_preview(obj) -> None:
+    """The skeleton preview goes (also once the scan is bound: the armature shows the
+    skeleton then, the preview would not follow a pose and no exporter should meet it;
+    the Skeleton Preview toggle brings it back)."""
     preview = obj.slice_rig.skeleton
     if preview is not None and preview.slice_rig.role == "SKELETON" and preview.slice_rig.source == obj:
+        group = preview.modifiers[0].node_group if preview.modifiers and preview.modifiers[0].type == "NODES" else None
         _delete(preview)
+        if group is not None and group.users == 0:
+            bpy.data.node_groups.remove(group)
     obj.slice_rig.skeleton = None
 
 

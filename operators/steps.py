@@ -325,7 +325,7 @@ class Job:
                 io.write_weights(obj, arm, scan.bones, scan.weights.bone, scan.weights.weight,
                                  context.scene.slice_rig.preserve_volume)
                 _write_skin(context, obj, arm, scan.bones, scan.skin)
-                io.hide_preview(obj)
+                io.remove_preview(obj)
                 _mark_source(obj, "BOUND")
             else:
                 _mark_source(obj, "EXTRACTED" if io.our_armature(obj) is None else obj.slice_rig.state)
@@ -414,7 +414,7 @@ def bind(context, objs, progress: Progress, rebind: bool = False):
     for obj, arm, bones, weights, skin, out in computed:
         io.write_weights(obj, arm, bones, weights.bone, weights.weight, context.scene.slice_rig.preserve_volume)
         _write_skin(context, obj, arm, bones, skin)
-        io.hide_preview(obj)
+        io.remove_preview(obj)
         _mark_source(obj, "BOUND")
         out.seconds = time.perf_counter() - out.started
     return [c[5] for c in computed], warnings

@@ -55,6 +55,8 @@ class VIEW3D_PT_slice_rig_main(bpy.types.Panel):
             row.label(text=source.slice_rig.bl_rna.properties["state"].enum_items[source.slice_rig.state].name)
             if source.slice_rig.armature is not None:
                 box.label(text=f"Armature: {source.slice_rig.armature.name}", icon="ARMATURE_DATA")
+            if source.slice_rig.state != "NONE":
+                box.prop(source.slice_rig, "show_skeleton")
             if source.slice_rig.skin is not None:
                 box.label(text=f"Skin: {source.slice_rig.skin.name}", icon="MESH_DATA")
             if source.slice_rig.metarig is not None:

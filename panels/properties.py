@@ -114,6 +114,20 @@ def _is_armature(self, obj) -> bool:
     return obj.type == "ARMATURE"
 
 
+def _preview_shown(self) -> bool:
+    return self.skeleton is not None
+
+
+def _show_preview(self, value: bool) -> None:
+    from ..operators import blender_io  # here: blender_io imports this package's preferences
+
+    obj = self.id_data
+    if value and self.skeleton is None and blender_io.has_skeleton(obj):
+        blender_io.write_preview(bpy.context, obj, blender_io.load_skeleton(obj))
+    elif not value:
+        blender_io.remove_preview(obj)
+
+
 class SLICE_RIG_PG_object(bpy.types.PropertyGroup):
     """What Slice Rig made for (or from) this object.
 
@@ -150,6 +164,9 @@ class SLICE_RIG_PG_object(bpy.types.PropertyGroup):
                               description="The armature Slice Rig built for this object")
     skeleton: PointerProperty(name="Skeleton Preview", type=bpy.types.Object,
                               description="The skeleton preview object of this scan")
+    show_skeleton: BoolProperty(name="Skeleton Preview", get=_preview_shown, set=_show_preview,
+                                description="Show the extracted skeleton as thin orange tubes in front of the scan "
+                                            "(it goes once the scan is bound: the armature shows the skeleton then)")
     skin: PointerProperty(name="Skin Surface", type=bpy.types.Object,
                           description="The surface mesh Slice Rig made over this point scan")
     metarig: PointerProperty(name="Rigify Metarig", type=bpy.types.Object, poll=_is_armature,

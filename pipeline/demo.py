@@ -6,10 +6,11 @@
 Without SCAN the built-in quadruped sample (20 000 points) is used. SCAN may be .ply,
 .obj, .stl, .glb/.gltf (Blender's importers) or .off, .xyz, .pts, .txt, .asc (Slice Rig's
 reader: a mesh with the file's faces, or vertex-only). The add-on is registered in this process, Rig Selected runs
-through bpy.ops like a click in the sidebar, then legs swing and the tail wags over a
-24-frame cycle. Written to DIR (default ./out):
+through bpy.ops like a click in the sidebar (with basic controls unless --controls none),
+then the legs trot, the tail wags and the head turns over a 24-frame cycle. Written to
+DIR (default ./out):
 
-- <name>.blend  the scene: scan, armature, skeleton preview, the action; a point scan
+- <name>.blend  the scene: scan, armature (and its controls), the action; a point scan
                 (no faces) also has its skin surface, a closed mesh over the points bound
                 to the same bones (Rig Selected's "Skin Surface");
 - <name>.glb    glTF binary with the skinned mesh and the animation: the scan's own mesh,

@@ -108,10 +108,10 @@ def test_an_orphaned_armature_preview_and_skin_can_be_removed(addon):
     obj = sample_object("tube", 2000)
     select_only(obj)
     assert bpy.ops.object.slice_rig_auto() == {"FINISHED"}
+    obj.slice_rig.show_skeleton = True  # the preview goes once bound: the sidebar's toggle brings it back
     names = [obj.slice_rig.armature.name, obj.slice_rig.skeleton.name, obj.slice_rig.skin.name]
     bpy.data.objects.remove(obj)  # the scan is deleted; its rig stays behind
     bpy.context.view_layer.update()
-    bpy.data.objects[names[1]].hide_set(False)  # the preview is hidden once bound: Alt+H, then select
     select_only(*(bpy.data.objects[n] for n in names))
     assert bpy.ops.object.slice_rig_remove() == {"FINISHED"}
     assert not any(n in bpy.data.objects for n in names)

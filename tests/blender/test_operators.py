@@ -172,7 +172,10 @@ def test_step_by_step_on_a_vertex_only_cloud(addon, capfd):
 
     assert bpy.ops.object.slice_rig_extract() == {"FINISHED"}
     preview = obj.slice_rig.skeleton
-    assert preview is not None and preview.hide_render and preview.display_type == "WIRE"
+    assert preview is not None and preview.hide_render and preview.show_in_front
+    tubes = preview.evaluated_get(bpy.context.evaluated_depsgraph_get()).to_mesh()
+    assert len(tubes.polygons) > 0 and preview.data.materials[0].diffuse_color[0] > 0.9, "drawn as orange tubes"
+    preview.evaluated_get(bpy.context.evaluated_depsgraph_get()).to_mesh_clear()
     nodes = len(obj.slice_rig["nodes"]) // 3
     assert len(preview.data.edges) == nodes - 1  # one tree: the y has no loops
     assert len(preview.data.vertices) == nodes + len(obj.slice_rig["slice_radius"])

@@ -26,7 +26,11 @@ def test_rig_selected_gives_a_point_scan_a_closed_skin_bound_like_its_points(add
     assert skin is not None and skin.type == "MESH" and skin.slice_rig.role == "SKIN" and skin.slice_rig.source == obj
     assert f"skin surface of {len(skin.data.vertices)} vertices" in capfd.readouterr().out
     assert all(p.use_smooth for p in skin.data.polygons[:100]), "smooth shaded"
-    assert obj.slice_rig.skeleton.hide_get(), "the static preview is hidden once the rig shows the skeleton"
+    assert obj.slice_rig.skeleton is None, "the static preview goes once the rig shows the skeleton"
+    obj.slice_rig.show_skeleton = True
+    assert obj.slice_rig.skeleton is not None and obj.slice_rig.skeleton.name in bpy.context.scene.objects
+    obj.slice_rig.show_skeleton = False
+    assert obj.slice_rig.skeleton is None and not any(o.slice_rig.role == "SKELETON" for o in bpy.data.objects)
 
     verts = world_vertices(skin)
     tris = read_faces(skin)
