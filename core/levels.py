@@ -64,7 +64,7 @@ def build_levels(points: np.ndarray, max_points: int, neighbours: int, rng: np.r
     while True:
         pts = base_pts[current]
         grid = Grid(pts, 2.0 * h)
-        normals, border, thin = local_frames(grid, pts, neighbours)
+        normals, border, thin = local_frames(grid, pts, neighbours, check)
         levels.append(Level(h, pts, grid, normals, border, thin, current, owner))
         check()
         if len(current) < 400:

@@ -513,31 +513,37 @@ def build_armature(context, obj, bones: Bones):
             if obj.parent_type == "BONE":
                 arm.parent_bone = obj.parent_bone
         arm.matrix_world = Matrix.Translation(Vector(middle))
-    to_arm = np.linalg.inv(world_matrix(arm))
-    head, tail = _apply(to_arm, np.asarray(bones.head)), _apply(to_arm, np.asarray(bones.tail))
-    z_axis = np.asarray(bones.z_axis) @ to_arm[:3, :3].T
+    _fill(context, arm, bones.names, bones.head, bones.tail, bones.parent, bones.connected, bones.z_axis, bones.deform)
+    return arm
 
+
+def _fill(context, arm, names, head, tail, parent, connected, z_axis, deform) -> list[str]:
+    """Replace the armature's bones by these (world space; parent -1 for none); returns
+    the names Blender gave them."""
+    to_arm = np.linalg.inv(world_matrix(arm))
+    head, tail = _apply(to_arm, np.asarray(head)), _apply(to_arm, np.asarray(tail))
+    z_axis = np.asarray(z_axis) @ to_arm[:3, :3].T
     restore = _in_edit_mode(context, arm)
     try:
         edit_bones = arm.data.edit_bones
         for eb in list(edit_bones):
             edit_bones.remove(eb)
         created = []
-        for name, h, t in zip(bones.names, head, tail):
+        for name, h, t in zip(names, head, tail):
             eb = edit_bones.new(name)
             eb.head, eb.tail = Vector(h), Vector(t)
             created.append(eb.name)
         for i, name in enumerate(created):
             eb = edit_bones[name]
-            p = int(bones.parent[i])
+            p = int(parent[i])
             if p >= 0:
                 eb.parent = edit_bones[created[p]]
-                eb.use_connect = bool(bones.connected[i])
-            eb.use_deform = bool(bones.deform[i])
+                eb.use_connect = bool(connected[i])
+            eb.use_deform = bool(deform[i])
             eb.align_roll(Vector(z_axis[i]))
     finally:
         restore()
-    return arm
+    return created
 
 
 COLLECTIONS = ("Controls", "Deform", "Mechanism")  # of an armature with controls; only Controls shown
@@ -840,26 +846,8 @@ def write_metarig(context, obj, meta) -> object:
         arm.slice_rig.source = obj
         _link_visible(context, arm, obj)
         obj.slice_rig.metarig = arm  # at the origin: Rigify generates its rig from the bones' local coordinates
-    to_arm = np.linalg.inv(world_matrix(arm))
-    head, tail = _apply(to_arm, meta.head), _apply(to_arm, meta.tail)
-    z_axis = meta.z_axis @ to_arm[:3, :3].T
-    restore = _in_edit_mode(context, arm)
-    try:
-        edit_bones = arm.data.edit_bones
-        for eb in list(edit_bones):
-            edit_bones.remove(eb)
-        created = [edit_bones.new(name).name for name in meta.names]
-        for i, name in enumerate(created):
-            eb = edit_bones[name]
-            eb.head, eb.tail = Vector(head[i]), Vector(tail[i])
-        for i, name in enumerate(created):
-            eb = edit_bones[name]
-            if meta.parent[i] >= 0:
-                eb.parent = edit_bones[created[meta.parent[i]]]
-                eb.use_connect = bool(meta.connected[i])
-            eb.align_roll(Vector(z_axis[i]))
-    finally:
-        restore()
+    created = _fill(context, arm, meta.names, meta.head, meta.tail, meta.parent, meta.connected, meta.z_axis,
+                    np.ones(len(meta.names), bool))
     for name, rig_type, params in zip(created, meta.rigify_type, meta.params):
         pb = arm.pose.bones[name]
         pb.rigify_type = rig_type

@@ -398,26 +398,35 @@ def bind(context, objs, progress: Progress, rebind: bool = False):
             raise SliceRigError(f"'{arm.name}' has no deforming bones left to bind to: "
                                 "add a bone or enable Deform on one, then bind again")
         io.check_groups(obj, io.deforming(bones))
-        points = io.read_points(obj)
-        weights = _weights(obj.name, points, stored, bones)
-        out.points, out.bones, out.unweighted = len(points), len(bones.names), int(weights.fallback)
-        # an existing skin keeps its surface (Rebind); a point scan gets one if the setting asks
-        old = io.our_skin(obj)
-        skin = None
-        if old is not None:
-            skin = _skin(points, weights, io.read_skin(old))
-        elif io.wants_skin(obj, context.scene.slice_rig):
-            skin = _skin(points, weights)
-        out.skin = None if skin is None else len(skin.vertices)
-        computed.append((obj, arm, bones, weights, skin, out))
+        computed.append(_binding(obj, arm, stored, bones, out, new_skin=io.wants_skin(obj, context.scene.slice_rig)))
         progress.overall((i + 1) / len(objs))
     for obj, arm, bones, weights, skin, out in computed:
-        io.write_weights(obj, arm, bones, weights.bone, weights.weight, context.scene.slice_rig.preserve_volume)
-        _write_skin(context, obj, arm, bones, skin)
-        io.remove_preview(obj)
-        _mark_source(obj, "BOUND")
-        out.seconds = time.perf_counter() - out.started
+        _write_binding(context, obj, arm, bones, weights, skin, out)
     return [c[5] for c in computed], warnings
+
+
+def _binding(obj, arm, stored, bones: Bones, out: Outcome, new_skin: bool) -> tuple:
+    """Weights of the scan's points (and of its skin: the existing one's surface, or a new
+    one when `new_skin`) to `bones` from the stored slices; nothing is written yet."""
+    points = io.read_points(obj)
+    weights = _weights(obj.name, points, stored, bones)
+    out.points, out.bones, out.unweighted = len(points), len(bones.names), int(weights.fallback)
+    old = io.our_skin(obj)
+    skin = None
+    if old is not None:
+        skin = _skin(points, weights, io.read_skin(old))
+    elif new_skin:
+        skin = _skin(points, weights)
+    out.skin = None if skin is None else len(skin.vertices)
+    return obj, arm, bones, weights, skin, out
+
+
+def _write_binding(context, obj, arm, bones: Bones, weights, skin: _Skin | None, out: Outcome) -> None:
+    io.write_weights(obj, arm, bones, weights.bone, weights.weight, context.scene.slice_rig.preserve_volume)
+    _write_skin(context, obj, arm, bones, skin)
+    io.remove_preview(obj)
+    _mark_source(obj, "BOUND")
+    out.seconds = time.perf_counter() - out.started
 
 
 def write_metarig(context, objs, settings):
@@ -477,26 +486,17 @@ def bind_rigify(context, objs, progress: Progress):
             raise SliceRigError(f"'{rig.name}' has no bone {missing[0]} (of {len(missing)} missing): the metarig "
                                 "changed since the rig was generated; generate the rig again, then bind")
         io.check_groups(obj, bones.names)
-        points = io.read_points(obj)
-        weights = _weights(obj.name, points, stored, bones)
-        old = io.our_skin(obj)
-        skin = _skin(points, weights, io.read_skin(old)) if old is not None else None
-        out.points, out.bones, out.unweighted = len(points), len(bones.names), int(weights.fallback)
-        out.skin = None if skin is None else len(skin.vertices)
-        computed.append((obj, rig, bones, weights, skin, out))
+        computed.append(_binding(obj, rig, stored, bones, out, new_skin=False))
         progress.overall((i + 1) / len(objs))
     for obj, rig, bones, weights, skin, out in computed:
         io.unparent(obj)
-        io.write_weights(obj, rig, bones, weights.bone, weights.weight, context.scene.slice_rig.preserve_volume)
-        _write_skin(context, obj, rig, bones, skin)
+        _write_binding(context, obj, rig, bones, weights, skin, out)
         for made in (io.our_armature(obj), io.our_metarig(obj)):
             if made is not None:
                 made.hide_set(True)
-        _mark_source(obj, "BOUND")
         out.note = (f"{out.points} points bound to {out.bones} DEF- bones of '{rig.name}'"
                     f"{f', {out.unweighted} unweighted' if out.unweighted else ''}"
                     f"{f', skin surface of {out.skin} vertices' if out.skin else ''}")
-        out.seconds = time.perf_counter() - out.started
     return [c[5] for c in computed], warnings
 
 
