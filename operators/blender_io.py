@@ -392,22 +392,27 @@ def read_skin(skin) -> np.ndarray:
     return _apply(world_matrix(skin), _local_co(skin).astype(np.float64))
 
 
-def write_skin(context, obj, vertices: np.ndarray, tris: np.ndarray):
-    """The closed surface (world-space vertices, outward triangles) of point scan `obj` as
-    a mesh object beside it, with the scan's parent and transform, smooth-shaded; it
-    replaces an earlier one. Bind it with `write_weights` after the scan."""
-    remove_skin(obj)
-    name = f"{obj.name}_skin"
+def triangle_mesh(name: str, vertices: np.ndarray, tris: np.ndarray):
+    """A new mesh of these vertices and triangles, written in bulk."""
     mesh = bpy.data.meshes.new(name)
-    local = _apply(np.linalg.inv(world_matrix(obj)), np.asarray(vertices, np.float64))
-    mesh.vertices.add(len(local))
-    mesh.vertices.foreach_set("co", local.astype(np.float32).ravel())
+    mesh.vertices.add(len(vertices))
+    mesh.vertices.foreach_set("co", np.asarray(vertices, np.float32).ravel())
     mesh.loops.add(3 * len(tris))
     mesh.loops.foreach_set("vertex_index", np.asarray(tris, np.int32).ravel())
     mesh.polygons.add(len(tris))
     mesh.polygons.foreach_set("loop_start", np.arange(0, 3 * len(tris), 3, dtype=np.int32))
     mesh.polygons.foreach_set("loop_total", np.full(len(tris), 3, np.int32))
     mesh.update()
+    return mesh
+
+
+def write_skin(context, obj, vertices: np.ndarray, tris: np.ndarray):
+    """The closed surface (world-space vertices, outward triangles) of point scan `obj` as
+    a mesh object beside it, with the scan's parent and transform, smooth-shaded; it
+    replaces an earlier one. Bind it with `write_weights` after the scan."""
+    remove_skin(obj)
+    name = f"{obj.name}_skin"
+    mesh = triangle_mesh(name, _apply(np.linalg.inv(world_matrix(obj)), np.asarray(vertices, np.float64)), tris)
     mesh.shade_smooth()
     skin = bpy.data.objects.new(name, mesh)
     skin.slice_rig.role = "SKIN"

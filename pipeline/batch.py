@@ -12,8 +12,8 @@ DIR/<stem>.json (the skeleton: nodes, edges, radius); `--formats` picks among bl
 fbx (for Unity and Unreal) and abc, the .json is always written. A point scan (no faces) gets a skin
 surface, a closed mesh over its points bound to the same bones, which the .glb and .abc
 carry (engines and web viewers skin triangles, not points); --points-only exports the
-points instead. With --animate each rig also
-gets the demo's 24-frame cycle (legs swing, tail wags), which the .glb, the .abc and the
+points instead (the .glb as a small triangle per point). With --animate each rig also
+gets the demo's 24-frame cycle (legs trot, tail wags), which the .glb, the .abc and the
 .blend carry. One line per file on stdout as it finishes (`[2/4] wolf.obj: 24 bones, 3257
 points, 5.1 s` or `FAILED wolf.obj: reason`); whatever Blender prints goes to stderr.
 
@@ -466,7 +466,8 @@ def add_arguments(parser) -> None:
                              "exports still carry the deform bones only)")
     parser.add_argument("--points-only", action="store_true",
                         help="no skin surface for point scans: the .glb and .abc carry the points themselves "
-                             "(a glTF POINTS primitive, which engines and web viewers do not deform)")
+                             "(in the .glb a small triangle per point, weighted like it, since glTF clients "
+                             "skin triangles and never POINTS)")
 
 
 def script_main(argv: list[str]) -> int:

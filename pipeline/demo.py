@@ -16,8 +16,8 @@ DIR (default ./out):
 - <name>.glb    glTF binary with the skinned mesh and the animation: the scan's own mesh,
                 or a point scan's skin surface (engines and web viewers skin triangles,
                 never points). With --points-only a point scan has no skin and goes out
-                with the exporter's "Loose Points" option: a skinned POINTS primitive
-                that Blender reads back but three.js and the engines do not deform;
+                as splats: a small triangle per point, weighted like the point, which
+                three.js and the engines skin (none of them skins a POINTS primitive);
 - <name>.abc    Alembic cache of the same mesh as posed at every frame of the cycle, the
                 rig baked in, for tools that take no skinned glTF;
 - rest.png, posed.png  Workbench renders with an auto-framed camera. With --points-only
@@ -63,7 +63,7 @@ def parse(argv) -> argparse.Namespace:
     ap.add_argument("--resolution", default="960x720", help="preview image size, WIDTHxHEIGHT")
     ap.add_argument("--no-render", action="store_true", help="skip the preview images")
     ap.add_argument("--points-only", action="store_true",
-                    help="no skin surface for a point scan: export its points (a glTF POINTS primitive)")
+                    help="no skin surface for a point scan: export its points (in the .glb a small triangle per point)")
     ap.add_argument("--controls", choices=CONTROL_CHOICES, default="basic",
                     help="basic (default here): root, body, IK feet with knee poles, FK spine, neck and tail, "
                          "which the cycle keys; none: the deform bones only")
@@ -278,13 +278,18 @@ def exported(obj):
     return obj.slice_rig.skin or obj
 
 
+SPLAT = 0.5  # a points-only .glb draws each point as a triangle this many point spacings across
+
+
 def export_glb(bpy, obj, arm, path: Path) -> None:
     """glTF binary of the skinned scan (and its animation, if any, sampled through the
-    controls' constraints): its skin surface, or a vertex-only mesh as a skinned POINTS
-    primitive ("Loose Points"), and the deform bones under the root. Call it before adding
-    a Geometry Nodes modifier: the exporter drops the skin of such a mesh."""
+    controls' constraints) with the deform bones under the root: the scan's mesh or its
+    skin surface; a point scan without a skin (--points-only) as splats, a small triangle
+    per point facing its normal and weighted like the point, because glTF clients (three.js,
+    engines) skin triangles and never a POINTS primitive."""
     mesh = exported(obj)
-    select(bpy, [mesh, arm])
+    splats = _splats(bpy, mesh, arm) if not len(mesh.data.polygons) else None
+    select(bpy, [splats or mesh, arm])
     # deform bones only (no controls, no mechanism) and the one root: glTF's "deform bones
     # only" drops every bone that does not deform, so the root deforms while it writes (it
     # has no vertex group, so no vertex follows it)
@@ -293,11 +298,43 @@ def export_glb(bpy, obj, arm, path: Path) -> None:
         b.use_deform = True
     try:
         bpy.ops.export_scene.gltf(filepath=str(path), export_format="GLB", use_selection=True,
-                                  use_mesh_vertices=len(mesh.data.polygons) == 0, export_animations=True,
-                                  export_def_bones=True)
+                                  export_animations=True, export_def_bones=True)
     finally:
         for b in roots:
             b.use_deform = False
+        if splats is not None:
+            data = splats.data
+            bpy.data.objects.remove(splats)
+            bpy.data.meshes.remove(data)
+
+
+def _splats(bpy, obj, arm):
+    """A temporary mesh object: each point of `obj` an equilateral triangle SPLAT spacings
+    across, in the plane of its neighbours (PCA), its three corners weighted as the point
+    is by Bind (from the stored slices), so the triangle's centre skins exactly as the
+    point does."""
+    from ..core.levels import sample_spacing
+    from ..core.neighbours import Grid
+    from ..core.normals import local_frames
+    from ..core.weights import bind_weights
+    from ..operators import blender_io as io
+
+    points = io.read_points(obj)
+    h = sample_spacing(points, np.random.default_rng(0))
+    normal = local_frames(Grid(points, 2.0 * h), points)[0]
+    e1 = np.cross(normal, np.eye(3)[np.argmin(np.abs(normal), axis=1)])
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(normal, e1)
+    turn = 2.0 * np.pi * np.arange(3) / 3.0
+    corners = points[:, None] + 0.5 * SPLAT * h / np.sin(np.pi / 3) * (
+        np.cos(turn)[None, :, None] * e1[:, None] + np.sin(turn)[None, :, None] * e2[:, None])
+    tris = np.arange(3 * len(points)).reshape(-1, 3)
+    splats = bpy.data.objects.new(f"{obj.name}_points", io.triangle_mesh(f"{obj.name}_points", corners.reshape(-1, 3), tris))
+    bpy.context.scene.collection.objects.link(splats)
+    stored, bones = io.load_skeleton(obj), io.read_bones(arm)
+    weights = bind_weights(points, stored.point_ptr, stored.point_idx, stored.slice_centre, stored.slice_radius, bones)
+    io.write_weights(splats, arm, bones, np.repeat(weights.bone, 3, axis=0), np.repeat(weights.weight, 3, axis=0))
+    return splats
 
 
 def export_fbx(bpy, obj, arm, path: Path) -> None:

@@ -61,6 +61,9 @@ def blender_frame(blend: Path, scan: str, frame: int) -> tuple[np.ndarray, np.nd
     try:
         bpy.ops.wm.open_mainfile(filepath=str(blend), load_ui=False)
         mesh = demo.exported(bpy.data.objects[scan])
+        for mod in mesh.modifiers:  # the demo's display-only Mesh to Points of a points-only scan
+            if mod.type == "NODES":
+                mod.show_viewport = False
         co = np.empty(len(mesh.data.vertices) * 3, np.float32)
         mesh.data.vertices.foreach_get("co", co)
         bpy.context.scene.frame_set(frame)
@@ -102,11 +105,41 @@ def test_three_js_skins_the_demo_point_scan_like_blender(clients, tmp_path):
     assert_three_skins_like_blender(clients, out / "quadruped.glb", out / "quadruped.blend", "quadruped", tmp_path)
 
 
-def test_the_points_only_glb_is_valid_gltf(clients, tmp_path):
+def _indices(glb: Path) -> np.ndarray:
+    """The first primitive's triangle indices, from the file's binary chunk."""
+    import struct
+
+    data = glb.read_bytes()
+    n_json = struct.unpack("<I", data[12:16])[0]
+    gltf = json.loads(data[20:20 + n_json])
+    binary = data[20 + n_json + 8:]
+    acc = gltf["accessors"][gltf["meshes"][0]["primitives"][0]["indices"]]
+    view = gltf["bufferViews"][acc["bufferView"]]
+    dtype = {5121: np.uint8, 5123: np.uint16, 5125: np.uint32}[acc["componentType"]]
+    start = view.get("byteOffset", 0) + acc.get("byteOffset", 0)
+    return np.frombuffer(binary, dtype, acc["count"], start).astype(np.int64)
+
+
+def test_three_js_skins_the_points_only_glb_like_blender_moves_the_points(clients, tmp_path):
+    """--points-only: each point a small triangle weighted like it; in three.js the
+    triangles' centres go where Blender puts the points."""
     out = tmp_path / "out"
     assert demo.main(["--out", str(out), "--points", "3000", "--no-render", "--points-only"]) == 0
-    report = node(clients, "validate", out / "quadruped.glb")
+    glb = out / "quadruped.glb"
+    report = node(clients, "validate", glb)
     assert report["errors"] == 0, report["messages"]
+    info = node(clients, "skin", glb, FRAME / demo.CYCLE, tmp_path / "three.bin")
+    assert len(info["meshes"]) == 1 and info["meshes"][0]["vertices"] == 3 * 3000, info
+    stored_three, posed_three = np.fromfile(tmp_path / "three.bin", np.float32).astype(np.float64).reshape(2, -1, 3)
+    tri = _indices(glb).reshape(-1, 3)
+    rest_c, posed_c = stored_three[tri].mean(axis=1), posed_three[tri].mean(axis=1)
+    stored, posed = blender_frame(out / "quadruped.blend", "quadruped", FRAME)
+    size = float(np.linalg.norm(np.ptp(stored, axis=0)))
+    match, gap = Grid(stored, size / 100).knn(rest_c, 1)
+    assert gap.max() < 1e-5 * size, "each triangle is centred on its point"
+    error = np.linalg.norm(posed_c - posed[match[:, 0]], axis=1)
+    assert np.linalg.norm(posed - stored, axis=1).max() > 0.02 * size, "the clip moves the scan"
+    assert error.max() < 1e-3 * size, f"three.js is {error.max() / size:.2%} of the size from Blender"
 
 
 @pytest.mark.parametrize("name", ["wolf.obj", "elephant.obj", "horse1_0.5.off"])

@@ -128,4 +128,7 @@ def test_the_demo_exports_the_skin_as_skinned_triangles(tmp_path):
     points_only = tmp_path / "points"
     assert demo.main(["--out", str(points_only), "--points", "6000", "--no-render", "--points-only"]) == 0
     gltf = glb_json(points_only / "quadruped.glb")
-    assert gltf["meshes"][0]["primitives"][0]["mode"] == 0, "--points-only: the cloud as loose points"
+    prim = gltf["meshes"][0]["primitives"][0]
+    count = gltf["accessors"][prim["attributes"]["POSITION"]]["count"]
+    assert prim.get("mode", 4) == 4 and count == 3 * 6000, "--points-only: a triangle (splat) per point"
+    assert not [o for o in bpy.data.objects if o.name.endswith("_points")], "the splats were only for the export"
