@@ -289,17 +289,27 @@ def export_glb(bpy, obj, arm, path: Path) -> None:
     engines) skin triangles and never a POINTS primitive."""
     mesh = exported(obj)
     splats = _splats(bpy, mesh, arm) if not len(mesh.data.polygons) else None
-    select(bpy, [splats or mesh, arm])
+    shown = splats or mesh
+    select(bpy, [shown, arm])
     # deform bones only (no controls, no mechanism) and the one root: glTF's "deform bones
     # only" drops every bone that does not deform, so the root deforms while it writes (it
     # has no vertex group, so no vertex follows it)
     roots = [b for b in arm.data.bones if b.parent is None and not b.use_deform and any(c.use_deform for c in b.children)]
     for b in roots:
         b.use_deform = True
+    # the skinned mesh at the top of the scene, as glTF wants it (a mesh under its
+    # armature's node is valid, but the validator warns: NODE_SKINNED_MESH_NON_ROOT)
+    parent, parent_inverse, world = shown.parent, shown.matrix_parent_inverse.copy(), shown.matrix_world.copy()
+    if parent == arm:
+        shown.parent = None
+        shown.matrix_world = world
     try:
         bpy.ops.export_scene.gltf(filepath=str(path), export_format="GLB", use_selection=True,
                                   export_animations=True, export_def_bones=True)
     finally:
+        if parent == arm:
+            shown.parent, shown.matrix_parent_inverse = parent, parent_inverse
+            shown.matrix_world = world
         for b in roots:
             b.use_deform = False
         if splats is not None:

@@ -81,7 +81,7 @@ def blender_frame(blend: Path, scan: str, frame: int) -> tuple[np.ndarray, np.nd
 
 def assert_three_skins_like_blender(clients: Path, glb: Path, blend: Path, scan: str, tmp_path: Path) -> None:
     report = node(clients, "validate", glb)
-    assert report["errors"] == 0, report["messages"]
+    assert report["errors"] == 0 and report["warnings"] == 0, report["messages"]
     out = tmp_path / "three.bin"
     info = node(clients, "skin", glb, FRAME / demo.CYCLE, out)
     assert len(info["meshes"]) == 1, f"one SkinnedMesh in three.js, got {info['meshes']}"
@@ -127,7 +127,7 @@ def test_three_js_skins_the_points_only_glb_like_blender_moves_the_points(client
     assert demo.main(["--out", str(out), "--points", "3000", "--no-render", "--points-only"]) == 0
     glb = out / "quadruped.glb"
     report = node(clients, "validate", glb)
-    assert report["errors"] == 0, report["messages"]
+    assert report["errors"] == 0 and report["warnings"] == 0, report["messages"]
     info = node(clients, "skin", glb, FRAME / demo.CYCLE, tmp_path / "three.bin")
     assert len(info["meshes"]) == 1 and info["meshes"][0]["vertices"] == 3 * 3000, info
     stored_three, posed_three = np.fromfile(tmp_path / "three.bin", np.float32).astype(np.float64).reshape(2, -1, 3)

@@ -2,6 +2,7 @@
 // holding node_modules with `three` and `gltf-validator`):
 //
 //   node gltf_clients.mjs validate FILE.glb          -> {"errors": n, "warnings": n, "messages": [...]}
+//     (messages: the first 20 errors and warnings)
 //   node gltf_clients.mjs skin FILE.glb TIME OUT.bin  -> {"vertices": n, "meshes": [...]}
 //
 // `skin` loads the file with three.js's GLTFLoader, plays its first animation at TIME
@@ -17,7 +18,7 @@ const bytes = readFileSync(file);
 if (mode === "validate") {
   const validator = await import("gltf-validator");
   const report = await validator.default.validateBytes(new Uint8Array(bytes));
-  const messages = report.issues.messages.filter((m) => m.severity === 0).slice(0, 20);
+  const messages = report.issues.messages.filter((m) => m.severity <= 1).slice(0, 20);  // errors, warnings
   console.log(JSON.stringify({ errors: report.issues.numErrors, warnings: report.issues.numWarnings, messages }));
 } else if (mode === "skin") {
   const THREE = await import("three");
