@@ -22,7 +22,7 @@ get mirrored frames, which is what Blender's symmetric tools expect.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -82,8 +82,12 @@ class _Chain:
 
 
 def skeleton_to_bones(nodes: np.ndarray, edges: np.ndarray, radius: np.ndarray, bone_length: float = 2.5,
-                      min_bones_per_chain: int = 1, root_bone: bool = True) -> Bones:
+                      min_bones_per_chain: int = 1, root_bone: bool = True, up: str = "+z") -> Bones:
     """Bones along a curve-skeleton forest (nodes (M,3), edges (E,2), radius (M,)).
+
+    `up` is the scan's up direction ("+z", "-y", ...; "auto": +z unless another axis
+    stands the skeleton on its legs far better, see upright_rotation): what the chain
+    labels, the ground and the root's place are read against.
 
     Each chain gets ceil(length / (bone_length * its mean radius)) bones, at least
     `min_bones_per_chain`. With `root_bone`, every tree gets a non-deforming "root" bone,
@@ -93,6 +97,20 @@ def skeleton_to_bones(nodes: np.ndarray, edges: np.ndarray, radius: np.ndarray, 
     the root; exports carry it as the one bone that does not deform.
     """
     nodes, edges, radius = _check(nodes, edges, radius)
+    if up == "auto":
+        found = upright_rotation(nodes, edges, radius)
+        up = found[0] if found is not None else "+z"
+    if up not in _UPRIGHT:
+        raise SliceRigError(f"Unknown up direction {up!r}: use auto or one of {', '.join(_UPRIGHT)}")
+    turn = _UPRIGHT[up]
+    b = _bones_z_up(nodes if up == "+z" else nodes @ turn.T, edges, radius, bone_length, min_bones_per_chain, root_bone)
+    if up == "+z":
+        return b
+    return replace(b, head=b.head @ turn, tail=b.tail @ turn, z_axis=b.z_axis @ turn)
+
+
+def _bones_z_up(nodes, edges, radius, bone_length, min_bones_per_chain, root_bone) -> Bones:
+    """skeleton_to_bones with z up."""
     if not (np.isfinite(bone_length) and bone_length > 0):
         raise SliceRigError(f"Bone length must be a positive number of radii; got {bone_length}.")
     if int(min_bones_per_chain) < 1:
@@ -213,7 +231,8 @@ def upright_rotation(nodes: np.ndarray, edges: np.ndarray, radius: np.ndarray) -
     (`standing`), if it beats the current up by STAND_MARGIN legs; else None. A
     four-legged scan stored lying, upside down or with another up axis is stood on its
     feet; a figure lying on its back stays (its legs do not hang)."""
-    score = {axis: standing(skeleton_to_bones(nodes @ r.T, edges, radius)) for axis, r in _UPRIGHT.items()}
+    nodes, edges, radius = _check(nodes, edges, radius)
+    score = {axis: standing(_bones_z_up(nodes @ r.T, edges, radius, 2.5, 1, True)) for axis, r in _UPRIGHT.items()}
     best = max(score, key=lambda a: (score[a], a == "+z"))
     if score[best] < score["+z"] + STAND_MARGIN:
         return None

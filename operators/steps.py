@@ -157,9 +157,9 @@ def _named(name: str, ex: SliceRigError) -> SliceRigError:
     return SliceRigError(f"'{name}': {ex}")
 
 
-def _bones(name: str, nodes, edges, radius, bone_length: float) -> Bones:
+def _bones(name: str, nodes, edges, radius, bone_length: float, up: str) -> Bones:
     try:
-        bones = skeleton_to_bones(nodes, edges, radius, bone_length=bone_length)
+        bones = skeleton_to_bones(nodes, edges, radius, bone_length=bone_length, up=up)
     except SliceRigError as ex:
         raise _named(name, ex) from None
     io.check_bones(name, bones)
@@ -245,7 +245,7 @@ class Job:
         objs, self.warnings = _usable(objs, check)
         self.params = settings.skeleton_params()
         self.params.check()
-        self.bone_length = float(settings.bone_length)
+        self.bone_length, self.up = float(settings.bone_length), settings.up
         self.controls = settings.controls == "BASIC"
         self.rig = rig
         self.scans = []
@@ -283,7 +283,7 @@ class Job:
             scan.out.coverage, scan.out.spacing = sk.meta["coverage"], sk.meta["spacing"]
             scan.out.thickness = sk.meta["thickness"]
             if self.rig:
-                scan.bones = _bones(scan.name, sk.nodes, sk.edges, sk.radius, self.bone_length)
+                scan.bones = _bones(scan.name, sk.nodes, sk.edges, sk.radius, self.bone_length, self.up)
                 scan.controls = basic_controls(scan.bones) if self.controls else None
                 scan.weights = _weights(scan.name, scan.points, sk, scan.bones)
                 scan.out.bones, scan.out.unweighted = len(scan.bones.names), int(scan.weights.fallback)
@@ -352,7 +352,7 @@ def build(context, objs, settings, progress: Progress):
         out = Outcome(obj.name, points=io.point_count(obj))
         stored = io.load_skeleton(obj)
         io.check_unchanged(obj, stored)
-        bones = _bones(obj.name, stored.nodes, stored.edges, stored.radius, settings.bone_length)
+        bones = _bones(obj.name, stored.nodes, stored.edges, stored.radius, settings.bone_length, settings.up)
         controls = basic_controls(bones) if settings.controls == "BASIC" else None
         out.nodes, out.junctions, out.bones = len(stored.nodes), _junctions(stored.edges, len(stored.nodes)), len(bones.names)
         computed.append((obj, bones, controls, out))
@@ -446,7 +446,7 @@ def write_metarig(context, objs, settings):
         out = Outcome(obj.name)
         stored = io.load_skeleton(obj)
         io.check_unchanged(obj, stored)
-        meta = metarig(_bones(obj.name, stored.nodes, stored.edges, stored.radius, settings.bone_length))
+        meta = metarig(_bones(obj.name, stored.nodes, stored.edges, stored.radius, settings.bone_length, settings.up))
         kinds = sorted({t.split(".")[-1] for t in meta.rigify_type if t})
         out.bones = len(meta.names)
         out.note = f"metarig of {len(meta.names)} bones ({', '.join(kinds)}): generate it with Rigify, then Bind to Rigify Rig"

@@ -30,7 +30,9 @@ class VIEW3D_PT_slice_rig_main(bpy.types.Panel):
         row = layout.row()
         row.use_property_split = False
         row.prop(settings, "skin_surface")
-        layout.prop(settings, "controls")
+        col = layout.column()
+        col.prop(settings, "up_axis")
+        col.prop(settings, "controls")
 
         layout.operator("object.slice_rig_auto", icon="ARMATURE_DATA")
         col = layout.column(align=True)

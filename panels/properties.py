@@ -79,6 +79,15 @@ class SLICE_RIG_PG_settings(bpy.types.PropertyGroup):
                         "glTF, FBX and game engines skin linearly, so with it on an exported pose no longer "
                         "matches Blender's",
             default=False),
+        "up_axis": EnumProperty(
+            name="Up Axis",
+            description="Which way is up for the scan: the chains' names (legs reach the ground), the root on the "
+                        "ground and the controls are read against it",
+            items=(("AUTO", "Auto", "Z, unless another axis stands the skeleton on its legs far better (a "
+                                    "four-legged scan imported lying or with another up axis)"),
+                   ("Z", "Z", ""), ("NEG_Z", "-Z", ""), ("Y", "Y", ""), ("NEG_Y", "-Y", ""),
+                   ("X", "X", ""), ("NEG_X", "-X", "")),
+            default="AUTO"),
         "controls": EnumProperty(
             name="Controls",
             description="What the armature gets besides its deform bones",
@@ -95,6 +104,12 @@ class SLICE_RIG_PG_settings(bpy.types.PropertyGroup):
             default=True),
         **_advanced(_DEFAULTS),
     }
+
+    @property
+    def up(self) -> str:
+        """The up direction for core.bones.skeleton_to_bones: "auto", "+z", "-y", ..."""
+        return "auto" if self.up_axis == "AUTO" else ("-" if self.up_axis.startswith("NEG_") else "+") + \
+            self.up_axis[-1].lower()
 
     def skeleton_params(self) -> SkeletonParams:
         """The extractor's parameters from these settings (SkeletonParams.check() judges them)."""

@@ -242,3 +242,18 @@ def test_shapes_without_a_body_are_branches():
         check_structure(b)
         assert set(b.chain_kind) == {"branch"}
         assert all(re.fullmatch(r"branch\.\d\d\.\d{3}", n) for n in b.names[1:])
+
+
+def test_up_names_the_chains_of_a_scan_lying_in_any_direction():
+    """The sample dog turned so that its up is the scene's -y: with up "-y" (or "auto",
+    which finds it) its legs are legs and the root lies on its ground, under it in -y."""
+    nodes, edges, radius = truth("quadruped")
+    turn = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])  # the dog's +z becomes -y
+    lying = nodes @ turn.T
+    as_is = skeleton_to_bones(lying, edges, radius)
+    assert not any(k.startswith("leg") for k in as_is.chain_kind), "z up: its legs point sideways"
+    for up in ("-y", "auto"):
+        b = skeleton_to_bones(lying, edges, radius, up=up)
+        check_structure(b)
+        assert sorted(k for k in b.chain_kind if k.startswith("leg")) == ["leg_fore"] * 2 + ["leg_hind"] * 2
+        assert abs(b.head[0, 1] - lying[:, 1].max()) < 0.05, "the root on the ground (its ground is at +y max)"
