@@ -4,7 +4,9 @@
     skeleton IN OUT.json [--thickness K] [--angle-step DEG] [--allow-external]
         Curve-skeleton of a scan file (PLY, OFF, OBJ, STL, glTF, XYZ; faces are used) as JSON
         {"nodes": [[x,y,z],...], "edges": [[i,j],...], "radius": [...]}.
-    rig INPUT... --out DIR [--jobs N] [--animate] [--up auto|x|y|z] [--allow-external]
+    skeleton IN... --out DIR [--scheduler ADDRESS|local:N] [--force] [--report FILE]
+        The same for many scans, DIR/<stem>.json each; with --scheduler on a Dask cluster.
+    rig INPUT... --out DIR [--jobs N] [--animate] [--up auto|x|y|z] [--scheduler ...] [--allow-external]
         Rig scan files and folders headless through bpy (pipeline/batch.py): writes
         DIR/<stem>.blend, .glb, .abc and .json per file, one progress line per file.
 
@@ -20,6 +22,7 @@ import sys
 import time
 from pathlib import Path
 
+from .core.errors import SliceRigError
 from .pipeline.batch import add_arguments as batch_arguments
 
 
@@ -37,6 +40,12 @@ def _cmd_skeleton(args: argparse.Namespace) -> int:
     if args.angle_step is not None:
         params = replace(params, angle_step=args.angle_step)
     params.check()  # before reading: a bad option or output fails at once
+    if args.out is not None or args.scheduler is not None:
+        return _skeletons(args, params)
+    if len(args.input) != 2:
+        raise SliceRigError("skeleton takes IN OUT.json, or IN... --out DIR (one <stem>.json per scan); "
+                            f"got {len(args.input)} paths")
+    args.input, args.output = args.input
     check_output(args.output, ".json")
     scan = read_scan(args.input, external=args.allow_external)
     skeleton = extract_skeleton(scan.points, scan.normals, params, faces=scan.faces)
@@ -49,13 +58,45 @@ def _cmd_skeleton(args: argparse.Namespace) -> int:
     return 0
 
 
+def _skeletons(args: argparse.Namespace, params) -> int:
+    """`skeleton IN... --out DIR [--scheduler ...]`: DIR/<stem>.json per scan, as the Dask
+    tasks of pipeline/cluster.py (`--scheduler`), else one after another here."""
+    from dataclasses import asdict
+
+    from .pipeline import batch, cluster
+
+    if args.out is None:
+        raise SliceRigError("--scheduler writes one <stem>.json per scan: give the folder with --out DIR")
+    files = batch.collect(args.input)
+    out_dir = Path(args.out).resolve()
+    batch.check_out(files, out_dir, ())
+    options = {"params": asdict(params), "external": args.allow_external}
+    clash = batch.duplicate_stems(files)
+    if clash:
+        raise SliceRigError(next(iter(clash.values())) + ": give each scan its own name")
+    if args.scheduler is not None:
+        cluster.parse_scheduler(args.scheduler)
+        return cluster.run("skeleton", files, out_dir, options, lambda p: [f"{p.stem}.json"], args.scheduler,
+                           args.force, args.task_timeout or cluster.TIMEOUT, args.report)
+    failed = 0
+    for i, p in enumerate(files, 1):
+        start = time.perf_counter()
+        error = cluster.skeleton_file(p, out_dir / f"{p.stem}.json", options)
+        failed += error is not None
+        print(f"FAILED {p.name}: {error}" if error else f"[{i}/{len(files)}] {p.name}: ok, "
+              f"{time.perf_counter() - start:.1f} s", flush=True)
+    return 1 if failed else 0
+
+
 def _cmd_rig(args: argparse.Namespace) -> int:
     # bpy is imported by pipeline.batch inside the rigging itself (in this process for
     # --jobs 1, else only in the worker processes), never at the top of a module.
     from .pipeline import batch
 
     return batch.run(args.inputs, args.out, jobs=args.jobs, animate=args.animate, external=args.allow_external,
-                     up=args.up, points_only=args.points_only, formats=args.formats, controls=args.controls)
+                     up=args.up, points_only=args.points_only, formats=args.formats, controls=args.controls,
+                     scheduler=args.scheduler, force=args.force, task_timeout=args.task_timeout,
+                     report_path=args.report)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -69,8 +110,15 @@ def _parser() -> argparse.ArgumentParser:
     sk = commands.add_parser("skeleton", help="point file -> curve-skeleton JSON",
                              description="Read a scan file (PLY, OFF, OBJ, STL, glTF, XYZ; a mesh's faces are sampled), extract its curve-skeleton "
                                          "and write it as JSON (nodes, edges, radius).")
-    sk.add_argument("input", metavar="IN", help="scan file: .ply, .off, .obj, .stl, .glb, .gltf or .xyz")
-    sk.add_argument("output", metavar="OUT.json", help="where to write the skeleton")
+    sk.add_argument("input", nargs="+", metavar="IN",
+                    help="scan file (.ply .off .obj .stl .glb .gltf .xyz) and the OUT.json to write; with --out DIR, "
+                         "scan files and folders, each written to DIR/<stem>.json")
+    sk.add_argument("--out", metavar="DIR", help="write DIR/<stem>.json for every scan given")
+    sk.add_argument("--scheduler", metavar="ADDRESS",
+                    help="with --out: the scans as tasks on a Dask cluster (tcp://host:8786 or local:N)")
+    sk.add_argument("--force", action="store_true", help="with --scheduler: redo scans whose .json is up to date")
+    sk.add_argument("--task-timeout", type=float, metavar="S", help="with --scheduler: seconds per scan (default 3600)")
+    sk.add_argument("--report", metavar="FILE.jsonl", help="with --scheduler: one JSON line per scan")
     sk.add_argument("--thickness", type=float, metavar="K",
                     help="slab thickness in point spacings of the level a slice is cut on (default 1.5)")
     sk.add_argument("--angle-step", type=float, metavar="DEG",
@@ -89,8 +137,6 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from .core.errors import SliceRigError
-
     args = _parser().parse_args(argv)
     try:
         return args.handler(args)

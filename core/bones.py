@@ -210,7 +210,10 @@ _UPRIGHT = {
     "+x": np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]]),
     "-x": np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]]),
 }
-STAND_MARGIN = 1.0  # another up must stand the skeleton better by this many full legs
+# another up must stand the skeleton better by more than a pair of straight legs (2.0): a
+# four-legged scan (horse1 3.6, wolf 3.2, camel 2.8 once stood up) turns, while a Y or a
+# figure (one pair) keeps its stored up
+STAND_MARGIN = 2.5
 
 
 def standing(bones: Bones) -> float:
@@ -230,7 +233,8 @@ def upright_rotation(nodes: np.ndarray, edges: np.ndarray, radius: np.ndarray) -
     not: of the six axis directions taken as up, the one whose legs hang straightest down
     (`standing`), if it beats the current up by STAND_MARGIN legs; else None. A
     four-legged scan stored lying, upside down or with another up axis is stood on its
-    feet; a figure lying on its back stays (its legs do not hang)."""
+    feet; a figure lying on its back stays (its legs do not hang), and so does anything
+    with one pair of legs (a Y, a figure upside down: give its up axis)."""
     nodes, edges, radius = _check(nodes, edges, radius)
     score = {axis: standing(_bones_z_up(nodes @ r.T, edges, radius, 2.5, 1, True)) for axis, r in _UPRIGHT.items()}
     best = max(score, key=lambda a: (score[a], a == "+z"))

@@ -54,6 +54,7 @@ if __name__ == "__main__" and not __package__:
     sys.exit(script_main(sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else sys.argv[1:]))
 
 import json
+import math
 import os
 import queue
 import shutil
@@ -359,7 +360,7 @@ class _Batch:
             self.stages.clear()
 
 
-def _duplicate_stems(files: list[Path]) -> dict[Path, str]:
+def duplicate_stems(files: list[Path]) -> dict[Path, str]:
     """Files whose outputs would overwrite an earlier file's: they fail with this reason."""
     first: dict[str, Path] = {}
     clash = {}
@@ -371,7 +372,7 @@ def _duplicate_stems(files: list[Path]) -> dict[Path, str]:
     return clash
 
 
-def _check_out(files: list[Path], out_dir: Path, formats) -> None:
+def check_out(files: list[Path], out_dir: Path, formats) -> None:
     """The output folder must be creatable, writable and apart from the scans."""
     for p in files:
         if p.parent.resolve() == out_dir:
@@ -404,9 +405,13 @@ def _sigterm_interrupts():
 
 
 def run(inputs, out, jobs: int | None = None, animate: bool = False, external: bool = False, up: str = "auto",
-        points_only: bool = False, formats=DEFAULT_FORMATS, controls: str = "none", echo=print) -> int:
+        points_only: bool = False, formats=DEFAULT_FORMATS, controls: str = "none", echo=print,
+        scheduler: str | None = None, force: bool = False, task_timeout: float | None = None,
+        report_path: str | None = None, client=None) -> int:
     """Rig every scan of `inputs` into the folder `out`; 0 if all were rigged, else 1.
-    KeyboardInterrupt (Ctrl-C, SIGTERM) propagates once the workers are gone."""
+    With `scheduler` the files are tasks on a Dask cluster (pipeline/cluster.py; `client`:
+    an existing dask Client instead). KeyboardInterrupt (Ctrl-C, SIGTERM) propagates once
+    the workers are gone."""
     jobs = (os.cpu_count() or 1) if jobs is None else jobs
     if jobs < 1:
         raise SliceRigError("--jobs needs a number >= 1")
@@ -414,10 +419,19 @@ def run(inputs, out, jobs: int | None = None, animate: bool = False, external: b
 
     if controls not in CONTROL_CHOICES:
         raise SliceRigError(f"--controls must be one of {', '.join(CONTROL_CHOICES)}; got {controls!r}")
+    if scheduler is None and client is None and (force or task_timeout is not None or report_path is not None):
+        raise SliceRigError("--force, --task-timeout and --report go with --scheduler (a Dask cluster)")
+    if task_timeout is not None and not (math.isfinite(task_timeout) and task_timeout > 0):
+        raise SliceRigError(f"--task-timeout must be a positive number of seconds; got {task_timeout}")
+    if scheduler is not None:
+        from . import cluster
+
+        cluster.parse_scheduler(scheduler)
+        cluster.load_distributed()
     formats = parse_formats(formats) if isinstance(formats, str) else tuple(formats)
     files = collect(inputs)
     out_dir = Path(out).resolve()
-    _check_out(files, out_dir, formats)
+    check_out(files, out_dir, formats)
 
     total, done, failed = len(files), 0, 0
 
@@ -427,14 +441,22 @@ def run(inputs, out, jobs: int | None = None, animate: bool = False, external: b
         failed += result.error is not None
         echo(result.line(done, total), flush=True)
 
-    clash = _duplicate_stems(files)
+    clash = duplicate_stems(files)
     todo = [p for p in files if p not in clash]
     for p, why in clash.items():
         report(Result(str(p), error=why))
+    options = {"animate": animate, "external": external, "up": up, "points_only": points_only,
+               "formats": formats, "controls": controls}
+    if scheduler is not None or client is not None:
+        from . import cluster
+
+        with _sigterm_interrupts():
+            status = cluster.run("rig", todo, out_dir, options, lambda p: [p.stem + ext for ext in outputs(formats)],
+                                 scheduler or "", force, task_timeout or cluster.TIMEOUT, report_path, echo,
+                                 client=client)
+        return 1 if failed or status else 0
     if todo:
         with _sigterm_interrupts():
-            options = {"animate": animate, "external": external, "up": up, "points_only": points_only,
-                       "formats": formats, "controls": controls}
             _Batch(todo, out_dir, options, report).run(min(jobs, len(todo)))
     return 1 if failed else 0
 
@@ -464,6 +486,17 @@ def add_arguments(parser) -> None:
                         help="none (default): the deform bones and one root; basic: also a control tree the deform "
                              "bones follow (root, body, IK feet with knee poles, FK spine, neck, tail, branches; "
                              "exports still carry the deform bones only)")
+    parser.add_argument("--scheduler", metavar="ADDRESS",
+                        help="run the files as tasks on a Dask cluster: a scheduler address (tcp://host:8786) or "
+                             "local:N for N worker processes here (needs pip install \"slice-rig[dask]\"); the "
+                             "workers must see --out")
+    parser.add_argument("--force", action="store_true",
+                        help="with --scheduler: rig files again whose outputs are up to date")
+    parser.add_argument("--task-timeout", type=float, metavar="S",
+                        help="with --scheduler: a file still rigging after S seconds (default 3600) ends its worker "
+                             "and is tried once more")
+    parser.add_argument("--report", metavar="FILE.jsonl",
+                        help="with --scheduler: one JSON line per file (input, outputs, seconds, status, message)")
     parser.add_argument("--points-only", action="store_true",
                         help="no skin surface for point scans: the .glb and .abc carry the points themselves "
                              "(in the .glb a small triangle per point, weighted like it, since glTF clients "
@@ -482,7 +515,8 @@ def script_main(argv: list[str]) -> int:
     args = parser.parse_args(argv)
     try:
         return run(args.inputs, args.out, jobs=args.jobs, animate=args.animate, external=args.allow_external,
-                   up=args.up, points_only=args.points_only, formats=args.formats, controls=args.controls)
+                   up=args.up, points_only=args.points_only, formats=args.formats, controls=args.controls,
+                   scheduler=args.scheduler, force=args.force, task_timeout=args.task_timeout, report_path=args.report)
     except SliceRigError as ex:
         print(f"error: {ex}", file=sys.stderr)
         return 2

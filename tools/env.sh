@@ -2,6 +2,7 @@
 # Creates (once) and checks the two development environments:
 #   .venv/bpy-4.5  Python 3.11 + bpy 4.5 LTS
 #   .venv/bpy-5.3  Python 3.13 + bpy 5.3
+# (each with pytest, pillow and dask[distributed] for the tests)
 # Each venv gets a .pth entry so that `import slice_rig` resolves to this checkout
 # (through the symlink .venv/path/slice_rig -> repository root).
 # Source it: `source tools/env.sh`; it defines slice_rig_python VERSION.
@@ -32,12 +33,12 @@ slice_rig_venv() {
     *) echo "unknown Blender series $series (use 4.5 or 5.3)" >&2; return 2 ;;
   esac
   venv="$SLICE_RIG_VENVS/bpy-$series"
-  if ! "$venv/bin/python" -c "import bpy, pytest, PIL" >/dev/null 2>&1; then
+  if ! "$venv/bin/python" -c "import bpy, pytest, PIL, distributed" >/dev/null 2>&1; then
     local base
     base="$(_find_python "$py")" || { echo "Python $py is needed for bpy $series and was not found" >&2; return 1; }
     echo "setting up $venv (Python $py, $bpy_spec) ..." >&2
     "$base" -m venv "$venv" >&2
-    "$venv/bin/python" -m pip install -q --disable-pip-version-check "$bpy_spec" pytest pillow >&2
+    "$venv/bin/python" -m pip install -q --disable-pip-version-check "$bpy_spec" pytest pillow "dask[distributed]" >&2
   fi
   mkdir -p "$SLICE_RIG_VENVS/path"
   ln -sfn "$SLICE_RIG_ROOT" "$SLICE_RIG_VENVS/path/slice_rig"
