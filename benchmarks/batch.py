@@ -2,6 +2,11 @@
 """The headless batch in parallel: 8 clouds rigged with --jobs 1, then with --jobs 2.
 
     python -m slice_rig.benchmarks.batch [--points 20000] [--files 8] [--jobs 2]
+    python -m slice_rig.benchmarks.batch --cluster [--files 16]
+
+With --cluster: the same files with --jobs 2 and then on a Dask LocalCluster
+(--scheduler local:2), target within 10% of --jobs 2's wall time and the same skeleton
+JSON byte for byte.
 
 Both runs happen in this one invocation, on the same files (seeded samples of
 core/samples.py, written as binary PLY to OUT/batch/in), each as a user runs it:
@@ -25,6 +30,7 @@ from ..core.samples import make_sample
 OUT_DIR = Path(__file__).resolve().parent / "out"
 SHAPES = ("quadruped", "tube", "bent_tube", "y_branch", "helix", "vase")
 TARGET = 1.6
+CLUSTER_TARGET = 1.10  # --scheduler local:N at most this much slower than --jobs N
 
 
 def make_inputs(folder: Path, files: int, points: int) -> None:
@@ -36,15 +42,28 @@ def make_inputs(folder: Path, files: int, points: int) -> None:
             write_ply(path, make_sample(shape, "clean", points, seed=i).points)
 
 
-def timed_batch(inputs: Path, out: Path, jobs: int) -> tuple[float, int]:
+def timed_batch(inputs: Path, out: Path, jobs: int, scheduler: str | None = None) -> tuple[float, int]:
     shutil.rmtree(out, ignore_errors=True)
+    how = ["--scheduler", scheduler] if scheduler else ["--jobs", str(jobs)]
     start = time.perf_counter()
-    run = subprocess.run([sys.executable, "-m", "slice_rig", "rig", str(inputs), "--out", str(out), "--jobs", str(jobs)],
+    run = subprocess.run([sys.executable, "-m", "slice_rig", "rig", str(inputs), "--out", str(out), *how],
                          stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=dict(os.environ))
     seconds = time.perf_counter() - start
     if run.returncode != 0:
-        raise SystemExit(f"the batch failed with --jobs {jobs}:\n{run.stdout}")
+        raise SystemExit(f"the batch failed with {' '.join(how)}:\n{run.stdout}")
     return seconds, len(run.stdout.splitlines())
+
+
+def cluster(inputs: Path, work: Path, jobs: int, points: int) -> None:
+    local, _ = timed_batch(inputs, work / f"out_jobs{jobs}", jobs)
+    dask, lines = timed_batch(inputs, work / f"out_local{jobs}", jobs, scheduler=f"local:{jobs}")
+    same = all((work / f"out_jobs{jobs}" / p.name).read_bytes() == p.read_bytes()
+               for p in sorted((work / f"out_local{jobs}").glob("*.json")))
+    ratio = dask / local
+    print(f"| files | points | --jobs {jobs} | --scheduler local:{jobs} | ratio | target | same .json |")
+    print("|---|---|---|---|---|---|---|")
+    print(f"| {lines} | {points} | {local:.1f} s | {dask:.1f} s | {ratio:.2f} | <= {CLUSTER_TARGET:.2f} | "
+          f"{'yes' if same else 'NO'} |")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -53,11 +72,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--files", type=int, default=8, help="clouds in the folder (default 8)")
     ap.add_argument("--jobs", type=int, default=2, help="parallel run's --jobs (default 2)")
     ap.add_argument("--out", type=Path, default=OUT_DIR, help=f"working folder (default {OUT_DIR})")
+    ap.add_argument("--cluster", action="store_true", help="compare --jobs N with --scheduler local:N instead")
     args = ap.parse_args(argv)
 
     work = args.out / "batch"
     inputs = work / f"in_{args.files}x{args.points}"
     make_inputs(inputs, args.files, args.points)
+    if args.cluster:
+        cluster(inputs, work, args.jobs, args.points)
+        return 0
     serial, lines = timed_batch(inputs, work / "out_jobs1", 1)
     parallel, _ = timed_batch(inputs, work / f"out_jobs{args.jobs}", args.jobs)
     ratio = serial / parallel
