@@ -639,15 +639,18 @@ def _bridge_cost(pos: np.ndarray, axis: np.ndarray, pairs: np.ndarray) -> np.nda
 
 def build_tree(slice_centre: np.ndarray, slice_normal: np.ndarray, slice_radius: np.ndarray,
                slice_level: np.ndarray, spacing: np.ndarray, member_ptr: np.ndarray, member_idx: np.ndarray,
-               points: np.ndarray, prune: float, merge: float, smooth: int) -> Tree:
-    """The whole graph stage. `points` are the level-0 representatives the members index."""
+               points: np.ndarray, prune: float, merge: float, smooth: int, check=lambda: None) -> Tree:
+    """The whole graph stage. `points` are the level-0 representatives the members index.
+    `check()` is called between its steps (it raises to cancel)."""
     pos, rad, node_of = cluster_centres(slice_centre, slice_radius, slice_level, spacing)
+    check()
     axis = _slice_axes(slice_normal, node_of, len(pos))
     cand = shared_point_edges(node_of, member_ptr, member_idx)
     # neighbours along a tube are about half a radius apart: a long edge jumps a gap
     length = np.linalg.norm(pos[cand[:, 0]] - pos[cand[:, 1]], axis=1)
     cand = cand[length <= 2.0 * np.maximum(rad[cand[:, 0]], rad[cand[:, 1]])]
     mst = minimum_spanning_forest(pos, cand)
+    check()
     # a part whose slices never overlap its neighbour's (the root of a thin tail, where
     # no seed closed; a hole in the scan) would be a tree of its own: bridge the gap where
     # it is short, or where a chain's end points at the part beyond
@@ -655,16 +658,20 @@ def build_tree(slice_centre: np.ndarray, slice_normal: np.ndarray, slice_radius:
     both = np.vstack([mst, near])
     cost = np.concatenate([np.zeros(len(mst)), _bridge_cost(pos, axis, near)])
     mst = minimum_spanning_forest(pos, both, keep_first=len(mst), weight=cost)
+    check()
     cgrid = Grid(points, max(float(spacing[0]) * 2.0, 1e-12))
     far = _long_bridges(pos, rad, axis, mst, cgrid)
     if len(far):
         mst = minimum_spanning_forest(pos, np.vstack([mst, far]), keep_first=len(mst))
+    check()
     adj = _adjacency(len(pos), mst)
     prune_twigs(pos, rad, adj, prune)
     collapse_junctions(pos, rad, adj, merge)
     prune_twigs(pos, rad, adj, prune)
     drop_specks(pos, rad, adj)
+    check()
     reroute, axes = place_junctions(pos, rad, adj)
+    check()
 
     # rebuild as resampled, smoothed chains; key nodes (ends, junctions) are shared
     key_id: dict[int, int] = {}

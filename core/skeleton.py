@@ -171,12 +171,13 @@ def extract_skeleton(points: np.ndarray, normals: np.ndarray | None = None,
     base = levels[0]
     if len(slices.centre):
         tree = build_tree(slices.centre, slices.normal, slices.radius, slices.level, spacing, slices.member_ptr,
-                          slices.member_idx, base.points, params.prune, params.merge, params.smooth)
+                          slices.member_idx, base.points, params.prune, params.merge, params.smooth, check)
     else:
         tree = Tree(np.zeros((0, 3)), np.zeros((0, 2), np.int64), np.zeros(0))
     report(0.85, "following thin parts")
     check()
     beyond = uncovered(base.points, base.spacing, tree.nodes, tree.edges, tree.radius)
+    check()
     thin = follow_thin(base.points, base.spacing, beyond & ~slices.reached, tree.nodes, tree.radius)
     slice_nodes = len(tree.nodes)
     tree, slices = _with_thin(tree, slices, thin)
