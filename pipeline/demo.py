@@ -320,13 +320,11 @@ def export_glb(bpy, obj, arm, path: Path) -> None:
 
 def _splats(bpy, obj, arm):
     """A temporary mesh object: each point of `obj` an equilateral triangle SPLAT spacings
-    across, in the plane of its neighbours (PCA), its three corners weighted as the point
-    is by Bind (from the stored slices), so the triangle's centre skins exactly as the
-    point does."""
+    across, in the plane of its neighbours (PCA), its three corners carrying the point's
+    own vertex-group weights, so the triangle's centre skins exactly as the point does."""
     from ..core.levels import sample_spacing
     from ..core.neighbours import Grid
     from ..core.normals import local_frames
-    from ..core.weights import bind_weights
     from ..operators import blender_io as io
 
     points = io.read_points(obj)
@@ -336,15 +334,31 @@ def _splats(bpy, obj, arm):
     e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
     e2 = np.cross(normal, e1)
     turn = 2.0 * np.pi * np.arange(3) / 3.0
-    corners = points[:, None] + 0.5 * SPLAT * h / np.sin(np.pi / 3) * (
+    corners = points[:, None] + SPLAT * h / np.sqrt(3.0) * (
         np.cos(turn)[None, :, None] * e1[:, None] + np.sin(turn)[None, :, None] * e2[:, None])
     tris = np.arange(3 * len(points)).reshape(-1, 3)
     splats = bpy.data.objects.new(f"{obj.name}_points", io.triangle_mesh(f"{obj.name}_points", corners.reshape(-1, 3), tris))
     bpy.context.scene.collection.objects.link(splats)
-    stored, bones = io.load_skeleton(obj), io.read_bones(arm)
-    weights = bind_weights(points, stored.point_ptr, stored.point_idx, stored.slice_centre, stored.slice_radius, bones)
-    io.write_weights(splats, arm, bones, np.repeat(weights.bone, 3, axis=0), np.repeat(weights.weight, 3, axis=0))
+    bones = io.read_bones(arm)
+    bone_of, weight = _vertex_weights(obj, bones)
+    io.write_weights(splats, arm, bones, np.repeat(bone_of, 3, axis=0), np.repeat(weight, 3, axis=0))
     return splats
+
+
+def _vertex_weights(obj, bones) -> tuple[np.ndarray, np.ndarray]:
+    """The (N,4) bone indices and weights of `obj`'s vertex groups named after `bones`
+    (a loop over the vertices: Blender has no bulk read of vertex-group weights)."""
+    index = {name: i for i, name in enumerate(bones.names)}
+    of_group = {g.index: index[g.name] for g in obj.vertex_groups if g.name in index}
+    n = len(obj.data.vertices)
+    bone_of, weight = np.zeros((n, 4), np.int32), np.zeros((n, 4), np.float32)
+    for v in obj.data.vertices:
+        slot = 0
+        for g in v.groups:
+            if g.group in of_group and slot < 4 and g.weight > 0:
+                bone_of[v.index, slot], weight[v.index, slot] = of_group[g.group], g.weight
+                slot += 1
+    return bone_of, weight
 
 
 def export_fbx(bpy, obj, arm, path: Path) -> None:

@@ -262,7 +262,7 @@ def test_auto_on_a_mesh_with_faces_keeps_user_data_and_reruns_cleanly(addon):
     assert bpy.ops.object.slice_rig_auto() == {"FINISHED"}
     assert obj.slice_rig.armature == arm
     assert len([o for o in bpy.data.objects if o.type == "ARMATURE"]) == 1
-    assert len([o for o in bpy.data.objects if o.name.endswith("_skeleton")]) == 1
+    assert not [o for o in bpy.data.objects if o.name.endswith("_skeleton")], "no preview left once bound"
     assert len(arm.data.bones) < len(first_bones), "longer bones, fewer of them"
     groups = [g.name for g in obj.vertex_groups]
     assert groups[0] == "my_group" and sorted(groups[1:]) == sorted(b.name for b in arm.data.bones if b.use_deform)
