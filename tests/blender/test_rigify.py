@@ -20,10 +20,16 @@ from test_operators import cloud_object, select_only, world_vertices
 
 @pytest.fixture
 def rigify():
-    """Rigify enabled for the test, disabled after it: bpy 4.5 hangs at exit while any
-    add-on's classes are still registered."""
+    """Rigify enabled for the test, disabled after it, and the UI classes of the rigs it
+    generated (a text block's, registered with the rig's id) unregistered: bpy 4.5 hangs
+    at exit while they are registered."""
+    before = set(dir(bpy.types))
     addon_utils.enable("rigify", default_set=True)
     yield
+    for name in set(dir(bpy.types)) - before:
+        cls = getattr(bpy.types, name, None)
+        if cls is not None and getattr(cls, "__module__", "") == "builtins" and hasattr(cls, "bl_rna"):
+            bpy.utils.unregister_class(cls)
     addon_utils.disable("rigify", default_set=True)
 
 
