@@ -44,6 +44,7 @@ def measure(points: np.ndarray, faces: np.ndarray | None = None) -> list[tuple[s
         return False
 
     extract_skeleton(points, progress=progress, cancel=cancel, faces=faces)
+    cancel()  # the wait from the last poll to the end counts too
     return [(name, first, gap, polls) for name, (first, gap, polls) in phases.items()]
 
 

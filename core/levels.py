@@ -48,7 +48,9 @@ def build_levels(points: np.ndarray, max_points: int, neighbours: int, rng: np.r
     spacing = raw_spacing * 0.9
     sub = subset(points, rng)
     sub_spacing = sample_spacing(sub, rng) if len(sub) < len(points) else raw_spacing
+    check()
     while voxel_count(points, spacing) > max_points:
+        check()
         spacing *= 1.25
     reps, voxel = voxel_reps(points, spacing)
     base_pts = points[reps]

@@ -176,9 +176,9 @@ def extract_skeleton(points: np.ndarray, normals: np.ndarray | None = None,
         tree = Tree(np.zeros((0, 3)), np.zeros((0, 2), np.int64), np.zeros(0))
     report(0.85, "following thin parts")
     check()
-    beyond = uncovered(base.points, base.spacing, tree.nodes, tree.edges, tree.radius)
+    beyond = uncovered(base.points, base.spacing, tree.nodes, tree.edges, tree.radius, check)
+    thin = follow_thin(base.points, base.spacing, beyond & ~slices.reached, tree.nodes, tree.radius, check)
     check()
-    thin = follow_thin(base.points, base.spacing, beyond & ~slices.reached, tree.nodes, tree.radius)
     slice_nodes = len(tree.nodes)
     tree, slices = _with_thin(tree, slices, thin)
     if len(tree.edges) == 0:
@@ -205,6 +205,7 @@ def extract_skeleton(points: np.ndarray, normals: np.ndarray | None = None,
     slice_node = Grid(tree.nodes, cell).knn(slices.centre, 1)[0][:, 0]
 
     report(0.9, "mapping slices to points")
+    check()
     point_ptr, point_idx, slice_ptr, slice_idx = _expand_members(slices.member_ptr, slices.member_idx,
                                                                  point_voxel, len(levels[0].points))
     axis = node_axes(tree.nodes, tree.edges)

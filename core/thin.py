@@ -35,6 +35,7 @@ MIN_POINTS = 12  # a run of uncovered points smaller than this is no part
 MIN_BANDS = 3  # ... and so is one shorter than this many bands
 LONG = 3.0  # ... or than this many times its widest piece's radius
 TWIG = 2.0  # a twig shorter than this many (fork radius + band) is scatter, pruned
+_BATCH = 10_000  # points per neighbour query between cancel polls
 
 
 @dataclass(frozen=True)
@@ -68,13 +69,18 @@ def _geodesic(n: int, u: np.ndarray, v: np.ndarray, w: np.ndarray, source: np.nd
     return dist
 
 
-def _graph(points: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _graph(points: np.ndarray, spacing: float, check=lambda: None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Symmetric edges (u, v, length): each point to its NEIGHBOURS nearest (no length
     bound: a sparse or noisy stretch stays linked to its part), and a clump whose nearest
     all lie within it (a tuft of leaves, a stretch of cable between two gaps in the scan)
     to the nearest point of another clump up to GAP spacings away."""
     grid = Grid(points, 2.0 * spacing)
-    idx, dist = grid.knn(points, NEIGHBOURS + 1)
+    idx = np.empty((len(points), NEIGHBOURS + 1), np.int64)
+    dist = np.empty((len(points), NEIGHBOURS + 1))
+    for lo in range(0, len(points), _BATCH):
+        check()
+        idx[lo:lo + _BATCH], dist[lo:lo + _BATCH] = grid.knn(points[lo:lo + _BATCH], NEIGHBOURS + 1)
+    check()
     u = np.repeat(np.arange(len(points)), idx.shape[1] - 1)
     v, w = idx[:, 1:].ravel(), dist[:, 1:].ravel()
     for _ in range(2):
@@ -98,9 +104,10 @@ def _graph(points: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray, 
 
 
 def uncovered(points: np.ndarray, spacing: float, nodes: np.ndarray, edges: np.ndarray,
-              radius: np.ndarray) -> np.ndarray:
+              radius: np.ndarray, check=lambda: None) -> np.ndarray:
     """Points farther from the skeleton (its edges, sampled every half spacing) than
-    COVERED local radii plus COVERED_SPACINGS spacings: out of its reach."""
+    COVERED local radii plus COVERED_SPACINGS spacings: out of its reach. `check()` is
+    called between batches of points (it raises to cancel)."""
     if not len(nodes):
         return np.ones(len(points), bool)
     samples, rad = [nodes], [radius]
@@ -113,20 +120,27 @@ def uncovered(points: np.ndarray, spacing: float, nodes: np.ndarray, edges: np.n
         rad.append((1 - t) * radius[edges[e, 0]] + t * radius[edges[e, 1]])
     samples, rad = np.concatenate(samples), np.concatenate(rad)
     # cells about a radius wide: most points lie a radius or so from the skeleton
-    near, dist = Grid(samples, max(float(np.median(radius)), spacing)).knn(points, 1)
-    return dist[:, 0] > COVERED * rad[near[:, 0]] + COVERED_SPACINGS * spacing
+    grid = Grid(samples, max(float(np.median(radius)), spacing))
+    out = np.empty(len(points), bool)
+    for lo in range(0, len(points), _BATCH):
+        check()
+        near, dist = grid.knn(points[lo:lo + _BATCH], 1)
+        out[lo:lo + _BATCH] = dist[:, 0] > COVERED * rad[near[:, 0]] + COVERED_SPACINGS * spacing
+    return out
 
 
 def follow_thin(points: np.ndarray, spacing: float, far: np.ndarray, nodes: np.ndarray,
-                radius: np.ndarray) -> ThinParts:
+                radius: np.ndarray, check=lambda: None) -> ThinParts:
     """The parts of `points` (level-0 points, sampling `spacing`) made of the points `far`
     (on no slice's ring and out of the slice skeleton's reach, see `uncovered`), followed
-    by geodesic bands and joined to the skeleton (nodes, radius) where they touch it."""
+    by geodesic bands and joined to the skeleton (nodes, radius) where they touch it.
+    `check()` is called between the steps (it raises to cancel)."""
     empty = ThinParts(np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)), np.zeros((0, 2), np.int64),
                       np.zeros((0, 2), np.int64), np.zeros(1, np.int64), np.zeros(0, np.int64))
     if far.sum() < MIN_POINTS:
         return empty
-    gu, gv, gw = _graph(points, spacing)
+    gu, gv, gw = _graph(points, spacing, check)
+    check()
     # the uncovered points' own graph, and where it touches covered points (the roots)
     ids = np.flatnonzero(far)
     local = np.full(len(points), -1)
@@ -136,6 +150,7 @@ def follow_thin(points: np.ndarray, spacing: float, far: np.ndarray, nodes: np.n
     border = np.zeros(len(ids), bool)
     border[local[gu[far[gu] & ~far[gv]]]] = True
     part = component_labels(len(ids), u, v)
+    check()
     # a part that touches no covered point starts at one of its ends: the point farthest
     # (geodesically) from any of its points
     roots = border.copy()
@@ -147,13 +162,16 @@ def follow_thin(points: np.ndarray, spacing: float, far: np.ndarray, nodes: np.n
         order = np.lexsort((-d0, part))
         firsts = order[np.r_[True, part[order[1:]] != part[order[:-1]]]]
         roots[firsts[np.isin(part[firsts], loose)]] = True
+        check()
     dist = _geodesic(len(ids), u, v, w, np.flatnonzero(roots))
+    check()
     dist[~np.isfinite(dist)] = 0.0  # every part has a root; kept safe all the same
     band = np.floor(dist / (BAND * spacing)).astype(np.int64)
     # pieces: connected within one band
     same = band[u] == band[v]
     _, piece = np.unique(component_labels(len(ids), u[same], v[same]), return_inverse=True)
     piece = piece.ravel()
+    check()
     n_pieces = int(piece.max()) + 1
     count = np.bincount(piece, minlength=n_pieces)
     at = points[ids]
@@ -175,7 +193,9 @@ def follow_thin(points: np.ndarray, spacing: float, far: np.ndarray, nodes: np.n
     step = (band[v] > band[u]) & good[piece[u]] & good[piece[v]]  # a link across a gap may skip a band
     pairs = np.unique(np.stack([piece[u[step]], piece[v[step]]], axis=1), axis=0)
     pairs = minimum_spanning_forest(centre, pairs) if len(pairs) else pairs.reshape(-1, 2)
+    check()
     pairs = _prune(centre, rad + BAND * spacing, pairs)
+    check()
     centre = _smooth(centre, pairs)
     # the first band of a part that grew from the slice skeleton joins its nearest node
     attach = np.zeros((0, 2), np.int64)
