@@ -196,7 +196,10 @@ def run(kind: str, files: list[Path], out_dir: Path, options: dict, names_of, sc
         if client is None:
             import dask
 
-            with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
+            # workers as the local batch's: no aggressive malloc trimming (numpy's big arrays
+            # would be unmapped and mapped again all the time), numpy's own thread count
+            with dask.config.set({"distributed.scheduler.allowed-failures": 1,
+                                  "distributed.nanny.pre-spawn-environ": {}}):
                 where, value = parse_scheduler(scheduler)
                 if where == "local":
                     own = distributed.LocalCluster(n_workers=value, threads_per_worker=1, processes=True,
