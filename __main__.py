@@ -24,6 +24,7 @@ from pathlib import Path
 
 from .core.errors import SliceRigError
 from .pipeline.batch import add_arguments as batch_arguments
+from .pipeline.cluster import add_arguments as cluster_arguments
 
 
 def _cmd_skeleton(args: argparse.Namespace) -> int:
@@ -114,11 +115,7 @@ def _parser() -> argparse.ArgumentParser:
                     help="scan file (.ply .off .obj .stl .glb .gltf .xyz) and the OUT.json to write; with --out DIR, "
                          "scan files and folders, each written to DIR/<stem>.json")
     sk.add_argument("--out", metavar="DIR", help="write DIR/<stem>.json for every scan given")
-    sk.add_argument("--scheduler", metavar="ADDRESS",
-                    help="with --out: the scans as tasks on a Dask cluster (tcp://host:8786 or local:N)")
-    sk.add_argument("--force", action="store_true", help="with --scheduler: redo scans whose .json is up to date")
-    sk.add_argument("--task-timeout", type=float, metavar="S", help="with --scheduler: seconds per scan (default 3600)")
-    sk.add_argument("--report", metavar="FILE.jsonl", help="with --scheduler: one JSON line per scan")
+    cluster_arguments(sk, "scans")
     sk.add_argument("--thickness", type=float, metavar="K",
                     help="slab thickness in point spacings of the level a slice is cut on (default 1.5)")
     sk.add_argument("--angle-step", type=float, metavar="DEG",

@@ -469,12 +469,13 @@ def add_arguments(parser) -> None:
     parser.add_argument("--jobs", type=int, metavar="N",
                         help="files rigged at once in worker processes (default: the number of CPUs)")
     parser.add_argument("--animate", action="store_true",
-                        help="give every rig the demo's 24-frame cycle (legs swing, tail wags)")
+                        help="give every rig the demo's 24-frame cycle (legs trot, tail wags, head turns)")
     from .demo import CONTROL_CHOICES, UP_CHOICES  # numpy and core only: no bpy at parse time
 
     parser.add_argument("--up", choices=UP_CHOICES, default="auto",
                         help="the scans' up axis, turned to Blender's +Z (auto: y for OBJ and glTF, the file's z "
-                             "for PLY, STL, OFF and XYZ); the skeleton .json stays in the file's own frame")
+                             "for PLY, STL, OFF and XYZ, then another axis if it stands a four-legged scan on its "
+                             "feet); the skeleton .json stays in the file's own frame")
     parser.add_argument("--allow-external", action="store_true",
                         help="let a scan read files it names outside its own folder (OBJ materials, glTF "
                              "buffers and textures; refused by default)")
@@ -486,17 +487,9 @@ def add_arguments(parser) -> None:
                         help="none (default): the deform bones and one root; basic: also a control tree the deform "
                              "bones follow (root, body, IK feet with knee poles, FK spine, neck, tail, branches; "
                              "exports still carry the deform bones only)")
-    parser.add_argument("--scheduler", metavar="ADDRESS",
-                        help="run the files as tasks on a Dask cluster: a scheduler address (tcp://host:8786) or "
-                             "local:N for N worker processes here (needs pip install \"slice-rig[dask]\"); the "
-                             "workers must see --out")
-    parser.add_argument("--force", action="store_true",
-                        help="with --scheduler: rig files again whose outputs are up to date")
-    parser.add_argument("--task-timeout", type=float, metavar="S",
-                        help="with --scheduler: a file still rigging after S seconds (default 3600) ends its worker "
-                             "and is tried once more")
-    parser.add_argument("--report", metavar="FILE.jsonl",
-                        help="with --scheduler: one JSON line per file (input, outputs, seconds, status, message)")
+    from .cluster import add_arguments as cluster_arguments
+
+    cluster_arguments(parser, "files")
     parser.add_argument("--points-only", action="store_true",
                         help="no skin surface for point scans: the .glb and .abc carry the points themselves "
                              "(in the .glb a small triangle per point, weighted like it, since glTF clients "

@@ -48,6 +48,22 @@ class Record:
     message: str = ""
 
 
+def add_arguments(parser, noun: str) -> None:
+    """The cluster's options, shared by `rig` and `skeleton` (`noun`: what the tasks are)."""
+    parser.add_argument("--scheduler", metavar="ADDRESS",
+                        help=f"run the {noun} as tasks on a Dask cluster: a scheduler address (tcp://host:8786) "
+                             "or local:N for N worker processes here (needs pip install \"slice-rig[dask]\"); "
+                             "the workers must see --out")
+    parser.add_argument("--force", action="store_true",
+                        help=f"with --scheduler: redo {noun} whose outputs are up to date")
+    parser.add_argument("--task-timeout", type=float, metavar="S",
+                        help=f"with --scheduler: seconds per task (default {TIMEOUT:g}); a task still running "
+                             "ends its worker and is tried once more")
+    parser.add_argument("--report", metavar="FILE.jsonl",
+                        help=f"with --scheduler: one JSON line per {noun[:-1]} (input, outputs, seconds, status, "
+                             "message)")
+
+
 def parse_scheduler(text: str) -> tuple[str, int | str]:
     """("local", N) for local:N, else ("address", text)."""
     if text.startswith("local:"):
