@@ -44,6 +44,10 @@ class Chain:
     parent: int
     tree: int
 
+    @property
+    def length(self) -> float:
+        return float(np.sum(np.linalg.norm(np.diff(self.points, axis=0), axis=1)))
+
 
 @dataclass(frozen=True)
 class Labels:
@@ -79,8 +83,7 @@ def label_chains(chains: list[Chain], pair: list[int], mirror: tuple[np.ndarray,
     limb_roots = [c for c in range(n) if pair[c] >= 0 and (chains[c].parent < 0 or pair[chains[c].parent] < 0)]
     for r in limb_roots:
         sub = _subtree(r, children)
-        low = min(float(chains[c].points[:, 2].min()) for c in sub)
-        kind[r] = "leg" if low <= ground + GROUND * height else "arm"
+        kind[r] = "leg" if any(low[c] for c in sub) else "arm"
         for c in sub[1:]:
             kind[c] = "toe" if kind[r] == "leg" else "finger"
 
@@ -100,7 +103,7 @@ def _pair_loose(chains: list[Chain], pair: list[int], low: list[bool], tip: list
     for c in range(len(chains)):
         if pair[c] < 0 and low[c] and abs(tip[c]) > IN_PLANE * chains[c].mean_radius:
             groups.setdefault(_start_key(chains, c), []).append(c)
-    length = [float(np.sum(np.linalg.norm(np.diff(ch.points, axis=0), axis=1))) for ch in chains]
+    length = [ch.length for ch in chains]
     for group in groups.values():
         pos = sorted((c for c in group if tip[c] > 0), key=lambda c: -length[c])
         neg = sorted((c for c in group if tip[c] < 0), key=lambda c: -length[c])
@@ -123,16 +126,13 @@ def _body_line(chains: list[Chain], midline: list[bool]) -> list[int]:
 
     Chains are edges between junctions: chain c runs from its start (its parent's end, or
     its tree's root) to its own end."""
-    def start(c: int) -> tuple:
-        return ("end", chains[c].parent) if chains[c].parent >= 0 else ("root", chains[c].tree)
-
     adj: dict[tuple, list[tuple[tuple, int]]] = {}
     for c in range(len(chains)):
         if midline[c]:
-            a, b = start(c), ("end", c)
+            a, b = _start_key(chains, c), ("end", c)
             adj.setdefault(a, []).append((b, c))
             adj.setdefault(b, []).append((a, c))
-    length = [float(np.sum(np.linalg.norm(np.diff(ch.points, axis=0), axis=1))) for ch in chains]
+    length = [ch.length for ch in chains]
 
     def farthest(src: tuple) -> tuple[tuple, float, dict]:
         best, best_d, via = src, 0.0, {src: None}
@@ -168,11 +168,11 @@ def _label_body(chains: list[Chain], line: list[int], limb_roots: list[int], kin
     """Spine, neck, head and tail along the body line; returns the forward axis."""
     # the line's junctions in order: the start of its first chain, then each chain's far end
     junctions = _line_junctions(chains, line)
-    attached = set()
-    for r in limb_roots:
-        key = ("end", chains[r].parent) if chains[r].parent >= 0 else ("root", chains[r].tree)
-        if key in junctions:
-            attached.add(junctions.index(key))
+    def at(kinds: tuple[str, ...]) -> list[int]:  # where on the line limbs of these kinds hang
+        return [junctions.index(_start_key(chains, r)) for r in limb_roots
+                if kind[r] in kinds and _start_key(chains, r) in junctions]
+
+    attached = set(at(("leg", "arm")))
     if not attached:
         for c in line:
             kind[c] = "spine"
@@ -184,7 +184,7 @@ def _label_body(chains: list[Chain], line: list[int], limb_roots: list[int], kin
 
     def tip(seg: list[int], at_start: bool) -> np.ndarray:
         c = seg[0] if at_start else seg[-1]
-        return _oriented(chains, line, c)[0 if at_start else -1]
+        return _oriented(chains, junctions, line, c)[0 if at_start else -1]
 
     pts = np.concatenate([chains[c].points for c in line])
     upright = np.ptp(pts[:, 2]) > np.ptp(pts[:, :2], axis=0).max()
@@ -196,10 +196,7 @@ def _label_body(chains: list[Chain], line: list[int], limb_roots: list[int], kin
         lone_tip = tip(lone, bool(end_a))
         head_at_a = bool(end_a) == (lone_tip[2] > pts[:, 2].mean())
     if head_at_a is None:
-        arm_at = [junctions.index(_start_key(chains, r)) for r in limb_roots if kind[r] == "arm"
-                  and _start_key(chains, r) in junctions]
-        leg_at = [junctions.index(_start_key(chains, r)) for r in limb_roots if kind[r] == "leg"
-                  and _start_key(chains, r) in junctions]
+        arm_at, leg_at = at(("arm",)), at(("leg",))
         if arm_at and leg_at and np.mean(arm_at) != np.mean(leg_at):
             head_at_a = np.mean(arm_at) < np.mean(leg_at)
         else:
@@ -247,11 +244,10 @@ def _point(chains: list[Chain], key: tuple) -> np.ndarray:
     return next(ch.points[0] for ch in chains if ch.tree == c and ch.parent < 0)
 
 
-def _oriented(chains: list[Chain], line: list[int], c: int) -> np.ndarray:
-    """Chain c's points in the line's direction (from junction 0 onwards)."""
-    keys = _line_junctions(chains, line)
-    k = line.index(c)
-    return chains[c].points if keys[k] == _start_key(chains, c) else chains[c].points[::-1]
+def _oriented(chains: list[Chain], junctions: list[tuple], line: list[int], c: int) -> np.ndarray:
+    """Chain c's points in the line's direction (from junction 0 onwards; `junctions`:
+    _line_junctions of the line)."""
+    return chains[c].points if junctions[line.index(c)] == _start_key(chains, c) else chains[c].points[::-1]
 
 
 def _sides(chains, pair, mirror, forward) -> list[str]:
@@ -302,11 +298,9 @@ def _bases(chains, kind, side, pair) -> tuple[str, ...]:
         k = kind[c]
         if k in ("spine", "neck", "head", "tail"):
             base[c] = k
-        elif k == "branch":
+        elif k == "branch":  # never paired: a mirrored pair is a limb or its digits
             branches += 1
-            base[c] = f"branch.{branches:02d}" + (f".{side[c]}" if side[c] else "")
-            if pair[c] >= 0:
-                base[pair[c]] = f"branch.{branches:02d}.{side[pair[c]]}"
+            base[c] = f"branch.{branches:02d}"
         else:
             used[k] = used.get(k, 0) + 1
             stem = k if used[k] == 1 else f"{k}_{used[k]}"
