@@ -127,8 +127,9 @@ def _ik_leg(out: Controls, bones: Bones, run: list[int], hang: str, radius, leng
     if np.linalg.norm(forward) < 1e-6 * leg_length:
         forward = np.cross(bones.z_axis[run[-1]], (0.0, 0.0, 1.0))  # across the bend axis
     forward = _unit(forward)
+    root = CTRL + names[_root_of(bones, run[0])]  # feet and poles stay put when the body moves
     target = out.add(f"{CTRL}{stem}_ik{suffix}", foot, foot + forward * max(2.0 * r, 0.15 * leg_length),
-                     (0.0, 0.0, 1.0), CTRL + names[_root_of(bones, run[0])], "Controls", "square", 1.5 * r)
+                     (0.0, 0.0, 1.0), root, "Controls", "square", 1.5 * r)
 
     knee = bones.tail[run[(len(run) - 1) // 2]]
     line = _unit(foot - top)
@@ -138,8 +139,7 @@ def _ik_leg(out: Controls, bones: Bones, run: list[int], hang: str, radius, leng
         bend = np.cross(x, line)
     pole_at = knee + _unit(bend) * POLE_OUT * leg_length
     pole = out.add(f"{CTRL}{stem}_pole{suffix}", pole_at, pole_at + np.array([0.0, 0.0, 1.0]) * 1.5 * r,
-                   (1.0, 0.0, 0.0) if abs(line[0]) < 0.9 else (0.0, 1.0, 0.0),
-                   CTRL + names[_root_of(bones, run[0])], "Controls", "sphere", 0.8 * r)
+                   (1.0, 0.0, 0.0) if abs(line[0]) < 0.9 else (0.0, 1.0, 0.0), root, "Controls", "sphere", 0.8 * r)
     out.ik.append({"bone": MCH + names[run[-1]], "target": target, "pole": pole, "chain_count": len(run),
                    "pole_angle": pole_angle(bones, run[0], run[-1], pole_at)})
 

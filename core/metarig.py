@@ -25,7 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .bones import Bones, _arc, _unit
+from .bones import Bones, _arc, _resample, _unit
+from .weights import segment_distance
 
 RIGIFY_TYPE = {"spine": "spines.basic_spine", "head": "spines.super_head", "tail": "spines.basic_tail",
                "leg": "limbs.paw", "arm": "limbs.arm", "other": "limbs.simple_tentacle"}
@@ -44,12 +45,6 @@ class MetaRig:
     z_axis: np.ndarray
     rigify_type: tuple[str, ...]  # on the first bone of each chain, "" elsewhere
     params: tuple[dict, ...]  # rigify_parameters of the first bone of each chain
-
-    def deform_bones(self) -> Bones:
-        """The generated rig's DEF- bones (one per metarig bone), for weighting the scan."""
-        n = len(self.names)
-        return Bones(tuple(DEF + name for name in self.names), self.head, self.tail, self.parent, self.connected,
-                     self.z_axis, np.arange(n), np.ones(n, bool))
 
 
 def metarig(bones: Bones) -> MetaRig:
@@ -78,7 +73,7 @@ def metarig(bones: Bones) -> MetaRig:
         elif not towards and tail and _dist(path[-1], [poly[c][0] for c in tail]) < _dist(path[0], [poly[c][0] for c in tail]):
             path = path[::-1]
         n = max(3, sum(len(chains[c]) for c in spine))
-        spine_bones = out.chain(_even(path, n), "spine", -1, "spine", {"pivot_pos": n // 2}, spine)
+        spine_bones = out.chain(_resample(path, n + 1), "spine", -1, "spine", {"pivot_pos": n // 2}, spine)
         for c in spine:
             made[c] = spine_bones
     if neck:
@@ -86,14 +81,14 @@ def metarig(bones: Bones) -> MetaRig:
         n = max(2, sum(len(chains[c]) for c in neck))
         attach = spine_bones[-1] if spine_bones else -1
         names = [f"neck.{i:03d}" for i in range(1, n)] + ["head"]
-        got = out.chain(_even(path, n), names, attach, "head", {"connect_chain": attach >= 0}, neck)
+        got = out.chain(_resample(path, n + 1), names, attach, "head", {"connect_chain": attach >= 0}, neck)
         for c in neck:
             made[c] = got
     if tail:
         path = _join([poly[c] for c in tail], start=out.head[spine_bones[0]] if spine_bones else None)
         n = max(2, sum(len(chains[c]) for c in tail))
         attach = spine_bones[0] if spine_bones else -1
-        got = out.chain(_even(path, n), "tail", attach, "tail", {"connect_chain": attach >= 0}, tail)
+        got = out.chain(_resample(path, n + 1), "tail", attach, "tail", {"connect_chain": attach >= 0}, tail)
         for c in tail:
             made[c] = got
 
@@ -155,9 +150,7 @@ class _Out:
         if not candidates:
             return -1
         h, t = np.array([self.head[i] for i in candidates]), np.array([self.tail[i] for i in candidates])
-        d = t - h
-        s = np.clip(np.einsum("ij,ij->i", point - h, d) / np.maximum(np.einsum("ij,ij->i", d, d), 1e-300), 0, 1)
-        return candidates[int(np.argmin(np.linalg.norm(h + s[:, None] * d - point, axis=1)))]
+        return candidates[int(np.argmin(segment_distance(point[None], h, t)[0]))]
 
     def result(self) -> MetaRig:
         return MetaRig(tuple(self.names), np.array(self.head), np.array(self.tail), np.array(self.parent, np.int64),
@@ -195,10 +188,6 @@ def _join(polys: list[np.ndarray], start: np.ndarray | None = None) -> np.ndarra
         p = p if np.linalg.norm(p[0] - path[-1]) <= np.linalg.norm(p[-1] - path[-1]) else p[::-1]
         path = np.vstack([path, p[1:]])
     return path
-
-
-def _even(path: np.ndarray, n: int) -> np.ndarray:
-    return _at(path, np.linspace(0.0, 1.0, n + 1))
 
 
 def _shares(path: np.ndarray, shares: list[float]) -> np.ndarray:

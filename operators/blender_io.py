@@ -525,9 +525,7 @@ def build_armature(context, obj, bones: Bones):
 def _fill(context, arm, names, head, tail, parent, connected, z_axis, deform) -> list[str]:
     """Replace the armature's bones by these (world space; parent -1 for none); returns
     the names Blender gave them."""
-    to_arm = np.linalg.inv(world_matrix(arm))
-    head, tail = _apply(to_arm, np.asarray(head)), _apply(to_arm, np.asarray(tail))
-    z_axis = np.asarray(z_axis) @ to_arm[:3, :3].T
+    head, tail, z_axis = _in_armature(arm, head, tail, z_axis)
     restore = _in_edit_mode(context, arm)
     try:
         edit_bones = arm.data.edit_bones
@@ -551,6 +549,12 @@ def _fill(context, arm, names, head, tail, parent, connected, z_axis, deform) ->
     return created
 
 
+def _in_armature(arm, head, tail, z_axis):
+    """World-space bone heads, tails and Z axes in the armature's own space."""
+    to_arm = np.linalg.inv(world_matrix(arm))
+    return _apply(to_arm, np.asarray(head)), _apply(to_arm, np.asarray(tail)), np.asarray(z_axis) @ to_arm[:3, :3].T
+
+
 COLLECTIONS = ("Controls", "Deform", "Mechanism")  # of an armature with controls; only Controls shown
 
 
@@ -558,9 +562,7 @@ def write_controls(context, arm, controls) -> None:
     """Add a core.controls.Controls tree (world space) to the armature just built: the
     bones, Copy Transforms on the deform bones, IK with pole targets, bone collections
     and custom shapes (widget meshes kept out of every scene, so no exporter sees them)."""
-    to_arm = np.linalg.inv(world_matrix(arm))
-    head, tail = _apply(to_arm, np.array(controls.head)), _apply(to_arm, np.array(controls.tail))
-    z_axis = np.array(controls.z_axis) @ to_arm[:3, :3].T
+    head, tail, z_axis = _in_armature(arm, controls.head, controls.tail, controls.z_axis)
     restore = _in_edit_mode(context, arm)
     try:
         edit_bones = arm.data.edit_bones

@@ -9,7 +9,7 @@ so a modal operator can stop it with Esc; the blocking operators pass none."""
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import numpy as np
@@ -318,18 +318,14 @@ class Job:
         for scan in self.scans:
             obj = scan.obj
             io.store_skeleton(obj, scan.skeleton)
-            io.write_preview(context, obj, io.load_skeleton(obj))
             if self.rig:
-                io.remove_weights(obj)
+                io.remove_weights(obj)  # before the bones are replaced: renamed groups are found by them
                 arm = _armature(context, obj, scan.bones, scan.controls)
-                io.write_weights(obj, arm, scan.bones, scan.weights.bone, scan.weights.weight,
-                                 context.scene.slice_rig.preserve_volume)
-                _write_skin(context, obj, arm, scan.bones, scan.skin)
-                io.remove_preview(obj)
-                _mark_source(obj, "BOUND")
-            else:
+                _write_binding(context, obj, arm, scan.bones, scan.weights, scan.skin, scan.out)
+            else:  # the armature shows the skeleton once bound: the preview is for Extract alone
+                io.write_preview(context, obj, io.load_skeleton(obj))
                 _mark_source(obj, "EXTRACTED" if io.our_armature(obj) is None else obj.slice_rig.state)
-            scan.out.seconds = time.perf_counter() - scan.out.started
+                scan.out.seconds = time.perf_counter() - scan.out.started
         return [s.out for s in self.scans], self.warnings
 
 
@@ -479,8 +475,7 @@ def bind_rigify(context, objs, progress: Progress):
         io.check_unchanged(obj, stored)
         rig = io.rigify_rig(obj)
         meta = io.read_bones(io.our_metarig(obj))
-        bones = Bones(tuple(DEF + n for n in meta.names), meta.head, meta.tail, meta.parent, meta.connected,
-                      meta.z_axis, meta.chain, meta.deform)
+        bones = replace(meta, names=tuple(DEF + n for n in meta.names))
         missing = [n for n in bones.names if n not in rig.data.bones]
         if missing:
             raise SliceRigError(f"'{rig.name}' has no bone {missing[0]} (of {len(missing)} missing): the metarig "

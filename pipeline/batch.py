@@ -274,6 +274,26 @@ class _Worker:
             self.proc = None
 
 
+def publish(stage: Path, out_dir: Path, names: list[str], stale: list[str], error: str | None) -> str | None:
+    """Move one file's outputs `names` from its staging folder into `out_dir` once all of
+    them are there; when it failed (`error`, a missing output, a move refused) remove its
+    `stale` outputs from `out_dir` instead, so no part of a set stays. Returns the error."""
+    if error is None:
+        missing = [n for n in names if not (stage / n).is_file()]
+        if missing:
+            error = f"the worker wrote no {', '.join(missing)}"
+    if error is None:
+        try:
+            for n in names:
+                os.replace(stage / n, out_dir / n)
+        except OSError as ex:
+            error = f"cannot move the outputs into {out_dir}: {ex.strerror or ex}"
+    if error is not None:
+        for n in stale:
+            (out_dir / n).unlink(missing_ok=True)
+    return error
+
+
 class _Batch:
     """The files of one run, their hidden staging folders in DIR and the workers."""
 
@@ -299,19 +319,9 @@ class _Batch:
         with self.lock:
             if self.stopping.is_set():
                 return  # interrupted: the stage goes, nothing of this file is published
-            if result.error is None:
-                missing = [ext for ext in self.outputs if not (stage / f"{p.stem}{ext}").is_file()]
-                if missing:
-                    result.error = f"the worker wrote no {', '.join(missing)} file"
-            if result.error is None:
-                try:
-                    for ext in self.outputs:
-                        os.replace(stage / f"{p.stem}{ext}", self.out_dir / f"{p.stem}{ext}")
-                except OSError as ex:
-                    result.error = f"cannot move the outputs into {self.out_dir}: {ex.strerror or ex}"
-            if result.error is not None:
-                for ext in outputs(FORMATS):  # no part of a set: an earlier run's (of any formats), or one half moved
-                    (self.out_dir / f"{p.stem}{ext}").unlink(missing_ok=True)
+            # no part of a set on failure: an earlier run's (of any formats), or one half moved
+            result.error = publish(stage, self.out_dir, [p.stem + ext for ext in self.outputs],
+                                   [p.stem + ext for ext in outputs(FORMATS)], result.error)
             shutil.rmtree(stage, ignore_errors=True)
             self.stages.discard(stage)
             self.report(result)

@@ -140,18 +140,15 @@ def _task(kind: str, path: str, out: str, options: dict, names: list[str], timeo
             record.message = result.note
         else:
             error = skeleton_file(p, stage / f"{p.stem}.json", options)
-        missing = [n for n in names if not (stage / n).is_file()]
-        if error is None and missing:
-            error = f"the worker wrote no {', '.join(missing)}"
+        from .batch import publish
+
+        stamp = out_dir / STAMP.format(stem=p.stem)
+        error = publish(stage, out_dir, names, names, error)
         if error is None:
-            for n in names:
-                os.replace(stage / n, out_dir / n)
-            (out_dir / STAMP.format(stem=p.stem)).write_text(json.dumps(_stamp(p, options)))
+            stamp.write_text(json.dumps(_stamp(p, options)))
             record.outputs = [str(out_dir / n) for n in names]
         else:
-            for n in names:  # no part of a set: an earlier run's outputs of this file go
-                (out_dir / n).unlink(missing_ok=True)
-            (out_dir / STAMP.format(stem=p.stem)).unlink(missing_ok=True)
+            stamp.unlink(missing_ok=True)
             record.status, record.message = "failed", error
     finally:
         shutil.rmtree(stage, ignore_errors=True)

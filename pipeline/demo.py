@@ -253,7 +253,9 @@ def rig_scan(bpy, path: str | None, n_points: int, external: bool = False, up: s
             k = int(np.argmax(np.abs(up_in_file)))
             note = f"stood on its legs: the file's {'+' if up_in_file[k] > 0 else '-'}{'xyz'[k]} axis is up"
             blender_io.remove_all(obj)
+            mesh = obj.data
             bpy.data.objects.remove(obj)
+            bpy.data.meshes.remove(mesh)  # the new import gets the scan's own names back
             obj = load_scan(bpy, path, n_points, external=external, rotation=rotation)
             arm = auto_rig(bpy, obj, skin=skin, controls=controls)
     return obj, arm, rotation, note
