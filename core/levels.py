@@ -29,6 +29,19 @@ class Level:
     owner: np.ndarray  # (n0,) the representative (index into this level) of each level-0 one
 
 
+@dataclass(frozen=True)
+class Fine:
+    """Level 0 at the scan's own positions: one point per voxel of level 0's first
+    spacing, before any averaging. On a clean scan it is level 0 itself; on a noisy one
+    the parts too thin for a ring are followed here (core/thin.py), where averaging has not
+    pulled a twig back into its branch or two close cables into one."""
+
+    points: np.ndarray  # (m,3)
+    spacing: float
+    of_point: np.ndarray  # (N,) the fine point of every conditioned point
+    base: np.ndarray  # (m,) the level-0 point each fine point stands on
+
+
 def sample_spacing(points: np.ndarray, rng: np.random.Generator) -> float:
     """Median distance to the nearest other point, on a random subset."""
     pick = rng.choice(len(points), size=min(len(points), 4000), replace=False)
@@ -40,10 +53,11 @@ def sample_spacing(points: np.ndarray, rng: np.random.Generator) -> float:
 
 
 def build_levels(points: np.ndarray, max_points: int, neighbours: int, rng: np.random.Generator,
-                 check=lambda: None) -> tuple[list[Level], np.ndarray, bool]:
-    """Levels from fine to coarse, the level-0 point of every input point, and whether the
-    scan was noisy (see denoise: thicker than NOISY), which gives it an averaged level 0.
-    `check()` is called between the steps (it raises to cancel)."""
+                 check=lambda: None) -> tuple[list[Level], Fine, bool]:
+    """Levels from fine to coarse, the unaveraged level 0 (`Fine`: which also maps every
+    conditioned point to its level-0 point), and whether the scan was noisy (see denoise:
+    thicker than NOISY), which gives it an averaged level 0. `check()` is called between
+    the steps (it raises to cancel)."""
     raw_spacing = sample_spacing(points, rng)
     spacing = raw_spacing * 0.9
     sub = subset(points, rng)
@@ -54,10 +68,12 @@ def build_levels(points: np.ndarray, max_points: int, neighbours: int, rng: np.r
         spacing *= 1.25
     reps, voxel = voxel_reps(points, spacing)
     base_pts = points[reps]
+    fine = Fine(base_pts, spacing, voxel, np.arange(len(reps)))
     check()
     noisy = thickness(sub, sub_spacing, rng) > NOISY
     if noisy:
-        base_pts, spacing, voxel = _denoised_base(points, reps, voxel, sub, sub_spacing, max_points, rng)
+        base_pts, spacing, on_base = _denoised_base(points, reps, sub, sub_spacing, max_points, rng)
+        fine = Fine(fine.points, fine.spacing, voxel, on_base)
     check()
     levels: list[Level] = []
     current = np.arange(len(base_pts))
@@ -75,14 +91,14 @@ def build_levels(points: np.ndarray, max_points: int, neighbours: int, rng: np.r
         current = current[keep]
         owner = cell[owner]  # voxel v's representative is point v of the next level
         h *= 2.0
-    return levels, voxel, noisy
+    return levels, fine, noisy
 
 
-def _denoised_base(points: np.ndarray, reps: np.ndarray, voxel: np.ndarray, sub: np.ndarray, sub_spacing: float,
+def _denoised_base(points: np.ndarray, reps: np.ndarray, sub: np.ndarray, sub_spacing: float,
                    max_points: int, rng: np.random.Generator) -> tuple[np.ndarray, float, np.ndarray]:
     """Level 0 of a noisy cloud: the averaged subset, voxelised at the subset's sampling,
-    and the level-0 point of every input point: the one nearest its voxel's averaged
-    representative. A noisy shell fills more voxels than its surface, so voxelising the
+    and the level-0 point of every voxel representative `reps`: the one nearest its
+    averaged position. A noisy shell fills more voxels than its surface, so voxelising the
     raw cloud and averaging afterwards would stack several representatives over one spot
     of the surface (at a million points) and leave gaps beside them. The spacing stays the
     raw subset's: on the averaged surface the points lie closer, but at their own finer
@@ -102,4 +118,4 @@ def _denoised_base(points: np.ndarray, reps: np.ndarray, voxel: np.ndarray, sub:
     keep, _ = voxel_reps(smooth, spacing)
     base_pts = smooth[keep]
     nearest = Grid(base_pts, 2.0 * spacing).knn(rep_smooth, 1)[0][:, 0]
-    return base_pts, spacing, nearest[voxel]
+    return base_pts, spacing, nearest

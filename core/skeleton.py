@@ -160,7 +160,7 @@ def extract_skeleton(points: np.ndarray, normals: np.ndarray | None = None,
     check()
     _check_solid(cond.points)
     report(0.02, "indexing points")
-    levels, voxel, noisy = build_levels(cond.points, params.max_points, params.neighbours, rng, check)
+    levels, fine, noisy = build_levels(cond.points, params.max_points, params.neighbours, rng, check)
     _check_surface(levels[0].points)
     check()
     slices = find_slices(levels, params, report, check)
@@ -176,11 +176,13 @@ def extract_skeleton(points: np.ndarray, normals: np.ndarray | None = None,
         tree = Tree(np.zeros((0, 3)), np.zeros((0, 2), np.int64), np.zeros(0))
     report(0.85, "following thin parts")
     check()
-    beyond = uncovered(base.points, base.spacing, tree.nodes, tree.edges, tree.radius, check)
-    thin = follow_thin(base.points, base.spacing, beyond & ~slices.reached, tree.nodes, tree.radius, check)
+    # followed on the unaveraged points: a band piece's centroid averages the noise itself
+    beyond = uncovered(fine.points, fine.spacing, tree.nodes, tree.edges, tree.radius, check)
+    thin = follow_thin(fine.points, fine.spacing, beyond & ~slices.reached[fine.base], tree.nodes, tree.radius,
+                       check)
     check()
     slice_nodes = len(tree.nodes)
-    tree, slices = _with_thin(tree, slices, thin)
+    tree, slices = _with_thin(tree, slices, thin, fine.base)
     if len(tree.edges) == 0:
         raise SliceRigError("No cross-section closed around any seed and no part could be followed along its "
                             "points: the shape is not tubular at any scale the points resolve. Check that the "
@@ -188,8 +190,7 @@ def extract_skeleton(points: np.ndarray, normals: np.ndarray | None = None,
     # how much of the scan the skeleton reaches, over the input points: those within the
     # slice skeleton's reach or on a followed thin part
     beyond[thin.member_idx] = False
-    point_voxel = voxel[cond.of_input]  # input point -> its conditioned point -> its level-0 voxel
-    coverage = 1.0 - float(np.mean(beyond[point_voxel]))
+    coverage = 1.0 - float(np.mean(beyond[fine.of_point[cond.of_input]]))
     if coverage < MIN_COVERAGE:
         raise SliceRigError(f"The skeleton reaches only {coverage:.0%} of the points (within two local radii): "
                             "the scan is not made of tube-like parts at any scale its points resolve (a blob, a "
@@ -206,6 +207,7 @@ def extract_skeleton(points: np.ndarray, normals: np.ndarray | None = None,
 
     report(0.9, "mapping slices to points")
     check()
+    point_voxel = fine.base[fine.of_point[cond.of_input]]  # input point -> conditioned -> fine -> level 0
     point_ptr, point_idx, slice_ptr, slice_idx = _expand_members(slices.member_ptr, slices.member_idx,
                                                                  point_voxel, len(levels[0].points))
     axis = node_axes(tree.nodes, tree.edges)
@@ -220,11 +222,15 @@ def extract_skeleton(points: np.ndarray, normals: np.ndarray | None = None,
                     time.perf_counter() - start, noisy, meta)
 
 
-def _with_thin(tree: Tree, slices: Slices, thin: ThinParts) -> tuple[Tree, Slices]:
+def _with_thin(tree: Tree, slices: Slices, thin: ThinParts, on_base: np.ndarray) -> tuple[Tree, Slices]:
     """The slice skeleton with the thin parts added (their band pieces as nodes and as
-    slices), one tree per connected part."""
+    slices, members on the level-0 points `on_base` of their fine points, each once), one
+    tree per connected part."""
     if not len(thin.nodes):
         return tree, slices
+    piece = csr_rows(thin.member_ptr)
+    pairs = np.unique(np.stack([piece, on_base[thin.member_idx]], axis=1), axis=0)  # sorted by piece
+    member_ptr = np.concatenate([[0], np.cumsum(np.bincount(pairs[:, 0], minlength=len(thin.nodes)))])
     k = len(tree.nodes)
     nodes = np.vstack([tree.nodes, thin.nodes])
     joins = np.stack([thin.attach[:, 1], thin.attach[:, 0] + k], axis=1)
@@ -235,8 +241,8 @@ def _with_thin(tree: Tree, slices: Slices, thin: ThinParts) -> tuple[Tree, Slice
             Slices(np.vstack([slices.centre, thin.nodes]), np.vstack([slices.normal, thin.normal]),
                    np.concatenate([slices.radius, thin.radius]),
                    np.concatenate([slices.level, np.zeros(len(thin.nodes), slices.level.dtype)]),
-                   np.concatenate([slices.member_ptr, m + thin.member_ptr[1:]]),
-                   np.concatenate([slices.member_idx, thin.member_idx]), slices.reached))
+                   np.concatenate([slices.member_ptr, m + member_ptr[1:]]),
+                   np.concatenate([slices.member_idx, pairs[:, 1]]), slices.reached))
 
 
 def _expand_members(ptr: np.ndarray, idx: np.ndarray, voxel: np.ndarray, n_vox: int):
