@@ -192,7 +192,8 @@ def extract_skeleton(points: np.ndarray, normals: np.ndarray | None = None,
     beyond[thin.member_idx] = False
     coverage = 1.0 - float(np.mean(beyond[fine.of_point[cond.of_input]]))
     if coverage < MIN_COVERAGE:
-        raise SliceRigError(f"The skeleton reaches only {coverage:.0%} of the points (within two local radii): "
+        raise SliceRigError(f"The skeleton reaches only {coverage:.0%} of the points (within a local radius and two "
+                            "point spacings): "
                             "the scan is not made of tube-like parts at any scale its points resolve (a blob, a "
                             "sheet, or far too noisy). Check the object, or clean the scan and try again.")
 
