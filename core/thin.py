@@ -26,7 +26,7 @@ import numpy as np
 from .graph import _adjacency, component_labels, minimum_spanning_forest, node_axes, prune_twigs
 from .neighbours import Grid, run_positions
 
-BAND = 1.0  # band width of the geodesic distance, in level-0 spacings
+BAND = 1.5  # band width of the geodesic distance, in level-0 spacings: as thick as a cutting slab
 NEIGHBOURS = 8  # the neighbour graph links each point to this many nearest ...
 GAP = 4.0  # ... and a clump of them to another clump up to this many spacings away
 COVERED = 1.0  # a point within this many local radii of the slice skeleton is covered ...
@@ -34,7 +34,7 @@ COVERED_SPACINGS = 2.0  # ... plus this many spacings
 MIN_POINTS = 12  # a run of uncovered points smaller than this is no part
 MIN_BANDS = 3  # ... and so is one shorter than this many bands
 LONG = 3.0  # ... or than this many times its widest piece's radius
-TWIG = 1.0  # a twig shorter than this many (fork radius + band) is scatter, pruned
+TWIG = 2.0  # a twig shorter than this many (fork radius + band) is scatter, pruned
 _BATCH = 10_000  # points per neighbour query between cancel polls
 
 
