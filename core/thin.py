@@ -3,7 +3,9 @@
 Where the scan is sampled too coarsely for a slab to hold a ring (a tree's twigs in a
 lidar scan, a neuron's cables, a sparse tail) no cutting plane resolves and the slice
 skeleton stops. The points there still line up along the part. They are followed the way
-tree-scan tools follow branches: over a neighbour graph of the points, the geodesic
+tree-scan tools follow branches: over a neighbour graph of the points (level 0 before a
+noisy scan's averaging, core/levels.Fine: averaging would pull a twig back into its
+branch, and the pieces' centroids average the noise themselves), the geodesic
 distance from where the slice skeleton ends (or from one end of a part it never reached)
 is cut into bands BAND spacings wide; each connected piece of a band is a node at its
 points' centroid (the middle of the part there, for a ring of surface points and for a

@@ -144,6 +144,8 @@ def build(source_dir: Path | str, output_filepath: Path | str) -> BuildResult:
 
 # Top-level folders that are the project's, not the extension's.
 FORBIDDEN_TOP_LEVEL = ("tests", "benchmarks", "tools", "docs", "out", ".ci", ".venv", ".git", ".github")
+# the command line's modules, which the pip package ships and the add-on never imports
+COMMAND_LINE_ONLY = ("__main__.py", "pipeline/", "core/pointio.py", "core/samples.py")
 
 
 def forbidden_zip_entries(names: list[str]) -> list[str]:
@@ -155,6 +157,8 @@ def forbidden_zip_entries(names: list[str]) -> list[str]:
             continue
         if parts[0] in FORBIDDEN_TOP_LEVEL:
             bad.append(f"{name} (project folder {parts[0]}/)")
+        elif any(name == c or (c.endswith("/") and name.startswith(c)) for c in COMMAND_LINE_ONLY):
+            bad.append(f"{name} (the command line's, not the add-on's)")
         elif "__pycache__" in parts or name.endswith((".pyc", ".pyo")):
             bad.append(f"{name} (compiled Python)")
         elif any(p.startswith(".") for p in parts):

@@ -475,13 +475,26 @@ def test_undo_restores_the_scene_before_the_rig(addon):
 
 
 def test_auto_rig_runs_from_the_installed_extension_zip(installed_blender):
-    """The operators work as `bl_ext.user_default.slice_rig` too (relative imports only)."""
+    """The operators work as `bl_ext.user_default.slice_rig` too (relative imports only),
+    from a zip that holds the add-on and the core it uses (no command line, samples or
+    file readers)."""
     out = installed_blender(
         """
-        samples = importlib.import_module(MODULE + ".core.samples")
-        demo = importlib.import_module(MODULE + ".pipeline.demo")
-        obj = demo.link_cloud(bpy, "scan", samples.make_sample("tube", "clean", 2000).points)
-        demo.select(bpy, [obj])
+        import numpy as np
+        for name in (".pipeline", ".core.samples", ".core.pointio"):
+            result.setdefault("shipped", []).append(importlib.util.find_spec(MODULE + name) is not None)
+        # a scanned tube: 2000 points on a bent cylinder
+        rng = np.random.default_rng(0)
+        t, a = rng.random(2000), rng.random(2000) * 2 * np.pi
+        axis = np.stack([np.zeros(2000), 0.4 * np.sin(2 * t), 2.0 * t], axis=1)
+        points = axis + 0.15 * np.stack([np.cos(a), np.sin(a), np.zeros(2000)], axis=1)
+        mesh = bpy.data.meshes.new("scan")
+        mesh.from_pydata(points.tolist(), [], [])
+        obj = bpy.data.objects.new("scan", mesh)
+        bpy.context.scene.collection.objects.link(obj)
+        for o in bpy.context.view_layer.objects:
+            o.select_set(o is obj)
+        bpy.context.view_layer.objects.active = obj
         result["auto"] = sorted(bpy.ops.object.slice_rig_auto())
         result["bones"] = len(obj.slice_rig.armature.data.bones)
         result["groups"] = len(obj.vertex_groups)  # the deforming bones: all but the root
@@ -497,6 +510,7 @@ def test_auto_rig_runs_from_the_installed_extension_zip(installed_blender):
         """
     )
     res = out["result"]
+    assert res["shipped"] == [False, False, False], "the zip ships the command line's modules"
     assert res["auto"] == ["FINISHED"]
     assert res["display"] == "STICK", "the preference's default bone display"
     assert res["display_pref"] == ["WIRE", False], "a new armature follows the user's preference"
