@@ -6,8 +6,8 @@
         {"nodes": [[x,y,z],...], "edges": [[i,j],...], "radius": [...]}.
     skeleton IN... --out DIR [--scheduler ADDRESS|local:N] [--force] [--report FILE]
         The same for many scans, DIR/<stem>.json each; with --scheduler on a Dask cluster.
-    rig INPUT... --out DIR [--jobs N] [--animate] [--up auto|x|y|z] [--scheduler ...] [--allow-external]
-        Rig scan files and folders headless through bpy (pipeline/batch.py): writes
+    rig INPUT... --out DIR [--jobs N] [--animate] [--up auto|x|y|z] [--scheduler ...] [--blender PATH]
+        Rig scan files and folders headless through bpy or a Blender binary (pipeline/batch.py): writes
         DIR/<stem>.blend, .glb, .abc and .json per file, one progress line per file.
 
 Commands that need Blender import bpy inside their handler only, so that this module
@@ -90,14 +90,13 @@ def _skeletons(args: argparse.Namespace, params) -> int:
 
 
 def _cmd_rig(args: argparse.Namespace) -> int:
-    # bpy is imported by pipeline.batch inside the rigging itself (in this process for
-    # --jobs 1, else only in the worker processes), never at the top of a module.
+    # bpy is imported by pipeline.batch's worker processes only, never at the top of a module.
     from .pipeline import batch
 
     return batch.run(args.inputs, args.out, jobs=args.jobs, animate=args.animate, external=args.allow_external,
                      up=args.up, points_only=args.points_only, formats=args.formats, controls=args.controls,
                      scheduler=args.scheduler, force=args.force, task_timeout=args.task_timeout,
-                     report_path=args.report)
+                     report_path=args.report, blender=args.blender)
 
 
 def _parser() -> argparse.ArgumentParser:

@@ -2,7 +2,7 @@
 """Headless batch: rig many scans, each in a worker process, one or several at a time.
 
     python -m slice_rig rig INPUT... --out DIR [--jobs N] [--animate] [--formats LIST] [--allow-external]   (the bpy module)
-    blender -b --factory-startup --python <slice_rig>/pipeline/batch.py -- INPUT... --out DIR [...]
+    slice-rig rig INPUT... --out DIR --blender PATH [...]   (workers in a Blender binary)
 
 INPUT are scan files or folders (a folder stands for every .ply .obj .stl .glb .gltf .off
 .xyz inside it, sorted by name). Each scan is rigged in an empty factory scene with the
@@ -17,10 +17,10 @@ gets the demo's 24-frame cycle (legs trot, tail wags), which the .glb, the .abc 
 .blend carry. One line per file on stdout as it finishes (`[2/4] wolf.obj: 24 bones, 3257
 points, 5.1 s` or `FAILED wolf.obj: reason`); whatever Blender prints goes to stderr.
 
-Every file is rigged in a worker process (a new interpreter running this file: `python
-batch.py --worker`, or the Blender binary with `--python batch.py -- --worker
---factory-startup` inside Blender), so one file's crash, even a segfault in Blender, fails
-that file only; --jobs N (default: the number of CPUs) runs N workers at once.
+Every file is rigged in a worker process (a new interpreter: the bpy module's Python, or
+with --blender the Blender binary at PATH, which finds this package through the folder it
+was imported from), so one file's crash, even a segfault in Blender, fails that file
+only; --jobs N (default: the number of CPUs) runs N workers at once.
 
 What is written is always whole: a worker writes a file's outputs into a hidden folder
 in DIR, and only when all of them exist are they moved into place (a failing file's old
@@ -35,23 +35,6 @@ options.
 """
 
 from __future__ import annotations
-
-if __name__ == "__main__" and not __package__:
-    # run as a script (blender --python, or a worker): import this folder's parent as the
-    # package `slice_rig`, whatever the folder is called, and hand over to it
-    import importlib.util
-    import sys
-    from pathlib import Path
-
-    _root = Path(__file__).resolve().parents[1]
-    _spec = importlib.util.spec_from_file_location("slice_rig", _root / "__init__.py",
-                                                   submodule_search_locations=[str(_root)])
-    _pkg = importlib.util.module_from_spec(_spec)
-    sys.modules["slice_rig"] = _pkg
-    _spec.loader.exec_module(_pkg)
-    from slice_rig.pipeline.batch import script_main
-
-    sys.exit(script_main(sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else sys.argv[1:]))
 
 import json
 import math
@@ -205,19 +188,43 @@ def rig_file(path: str, out: str, animate: bool = False, external: bool = False,
 RESULT = "slice_rig-result "  # prefix of a worker's answer line (Blender prints on stdout too)
 
 
-def _in_blender_binary() -> bool:
-    bpy = sys.modules.get("bpy")
-    return bpy is not None and not getattr(bpy.app, "module", True)
+_PACKAGE = __name__.rsplit(".", 2)[0]  # this package's import name ("slice_rig")
 
 
-def _worker_command() -> list[str]:
-    script = str(Path(__file__).resolve())
-    if _in_blender_binary():
-        import bpy
+def _worker_command(blender: str | None) -> tuple[list[str], dict]:
+    """A worker's command line and environment. It imports this package from the folder
+    this process imported it from: first on the bpy module's path, last on the Blender
+    binary's (whose own numpy and bpy stay first)."""
+    folder = str(Path(sys.modules[_PACKAGE].__file__).parent.parent)  # unresolved: a symlinked checkout stays
+    serve = f"from {_PACKAGE}.pipeline.batch import _serve; sys.exit(_serve())"
+    if blender is not None:
+        return ([blender, "-b", "--factory-startup", "--python-exit-code", "1", "--python-expr",
+                 f"import sys; sys.path.append({folder!r}); {serve}"], dict(os.environ))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [folder, os.environ.get("PYTHONPATH")])))
+    return [sys.executable, "-c", f"import sys; {serve}"], env
 
-        return [bpy.app.binary_path, "-b", "--factory-startup", "--python-exit-code", "1",
-                "--python", script, "--", "--worker"]
-    return [sys.executable, script, "--worker"]
+
+def check_blender(path: str) -> str:
+    """The --blender binary, as an absolute path, once it answers `--version` as Blender
+    4.2 or newer; SliceRigError naming what is wrong otherwise (before any work)."""
+    found = shutil.which(path)
+    if found is None:
+        raise SliceRigError(f"--blender {path}: no such executable file. Give the path of the Blender "
+                            "binary (4.2 or newer), e.g. /opt/blender-4.5/blender.")
+    try:
+        answer = subprocess.run([found, "--version"], capture_output=True, text=True, timeout=120,
+                                stdin=subprocess.DEVNULL).stdout
+    except (OSError, subprocess.TimeoutExpired) as ex:
+        raise SliceRigError(f"--blender {path} did not run: {ex}") from None
+    words = answer.split()
+    try:
+        version = tuple(int(v) for v in words[words.index("Blender") + 1].split(".")[:2])
+    except (ValueError, IndexError):
+        raise SliceRigError(f"--blender {path} is not Blender: `{path} --version` printed "
+                            f"{answer.strip()[:80]!r}") from None
+    if version < (4, 2):
+        raise SliceRigError(f"--blender {path} is Blender {version[0]}.{version[1]}; Slice Rig needs 4.2 or newer")
+    return str(Path(found).absolute())
 
 
 def _serve() -> int:
@@ -235,8 +242,9 @@ class _Worker:
     in its own session, so a Ctrl-C in the terminal reaches the batch only, which then
     kills it (no worker reports a file as failed because the user interrupted)."""
 
-    def __init__(self, lock: threading.Lock, stopping: threading.Event):
+    def __init__(self, lock: threading.Lock, stopping: threading.Event, blender: str | None):
         self.proc: subprocess.Popen | None = None
+        self.blender = blender  # None: the bpy module's Python
         self.died: int | None = None  # exit status of the last process that ended
         self.lock, self.stopping = lock, stopping  # the batch's: no process starts once it stops
 
@@ -245,7 +253,8 @@ class _Worker:
             if self.stopping.is_set():
                 return None
             if self.proc is None:
-                self.proc = subprocess.Popen(_worker_command(), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                command, env = _worker_command(self.blender)
+                self.proc = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env,
                                              text=True, bufsize=1, start_new_session=True)
         try:
             self.proc.stdin.write(json.dumps(task) + "\n")
@@ -297,8 +306,8 @@ def publish(stage: Path, out_dir: Path, names: list[str], stale: list[str], erro
 class _Batch:
     """The files of one run, their hidden staging folders in DIR and the workers."""
 
-    def __init__(self, todo: list[Path], out_dir: Path, options: dict, report):
-        self.out_dir, self.report = out_dir, report
+    def __init__(self, todo: list[Path], out_dir: Path, options: dict, report, blender: str | None = None):
+        self.out_dir, self.report, self.blender = out_dir, report, blender
         self.options = options  # rig_file's keyword options
         self.outputs = outputs(options["formats"])
         self.tasks: queue.Queue[Path] = queue.Queue()
@@ -327,7 +336,7 @@ class _Batch:
             self.report(result)
 
     def _drive(self) -> None:
-        worker = _Worker(self.lock, self.stopping)
+        worker = _Worker(self.lock, self.stopping, self.blender)
         with self.lock:
             self.workers.append(worker)
         while not self.stopping.is_set():
@@ -417,10 +426,11 @@ def _sigterm_interrupts():
 def run(inputs, out, jobs: int | None = None, animate: bool = False, external: bool = False, up: str = "auto",
         points_only: bool = False, formats=DEFAULT_FORMATS, controls: str = "none", echo=print,
         scheduler: str | None = None, force: bool = False, task_timeout: float | None = None,
-        report_path: str | None = None, client=None) -> int:
+        report_path: str | None = None, client=None, blender: str | None = None) -> int:
     """Rig every scan of `inputs` into the folder `out`; 0 if all were rigged, else 1.
     With `scheduler` the files are tasks on a Dask cluster (pipeline/cluster.py; `client`:
-    an existing dask Client instead). KeyboardInterrupt (Ctrl-C, SIGTERM) propagates once
+    an existing dask Client instead); `blender`: the Blender binary the workers run in
+    (default: this interpreter, with the bpy module). KeyboardInterrupt (Ctrl-C, SIGTERM) propagates once
     the workers are gone."""
     jobs = (os.cpu_count() or 1) if jobs is None else jobs
     if jobs < 1:
@@ -433,6 +443,11 @@ def run(inputs, out, jobs: int | None = None, animate: bool = False, external: b
         raise SliceRigError("--force, --task-timeout and --report go with --scheduler (a Dask cluster)")
     if task_timeout is not None and not (math.isfinite(task_timeout) and task_timeout > 0):
         raise SliceRigError(f"--task-timeout must be a positive number of seconds; got {task_timeout}")
+    if blender is not None and (scheduler is not None or client is not None):
+        raise SliceRigError("--blender starts local workers; with --scheduler the Dask workers rig in their own "
+                            "Python, which needs the bpy module (pip install .[blender])")
+    if blender is not None:
+        blender = check_blender(blender)
     if scheduler is not None:
         from . import cluster
 
@@ -467,12 +482,12 @@ def run(inputs, out, jobs: int | None = None, animate: bool = False, external: b
         return 1 if failed or status else 0
     if todo:
         with _sigterm_interrupts():
-            _Batch(todo, out_dir, options, report).run(min(jobs, len(todo)))
+            _Batch(todo, out_dir, options, report, blender).run(min(jobs, len(todo)))
     return 1 if failed else 0
 
 
 def add_arguments(parser) -> None:
-    """The batch's command line, shared by `python -m slice_rig rig` and the script."""
+    """The batch's command line (`slice-rig rig`)."""
     parser.add_argument("inputs", nargs="+", metavar="INPUT",
                         help="scan file (.ply .obj .stl .glb .gltf .off .xyz) or a folder of them")
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder (created if missing)")
@@ -504,25 +519,6 @@ def add_arguments(parser) -> None:
                         help="no skin surface for point scans: the .glb and .abc carry the points themselves "
                              "(in the .glb a small triangle per point, weighted like it, since glTF clients "
                              "skin triangles and never POINTS)")
-
-
-def script_main(argv: list[str]) -> int:
-    """`blender -b --python batch.py -- ...` and the worker processes."""
-    if argv == ["--worker"]:
-        return _serve()
-    import argparse
-
-    parser = argparse.ArgumentParser(prog="blender -b --factory-startup --python batch.py --",
-                                     description="Rig scans headless with Slice Rig.")
-    add_arguments(parser)
-    args = parser.parse_args(argv)
-    try:
-        return run(args.inputs, args.out, jobs=args.jobs, animate=args.animate, external=args.allow_external,
-                   up=args.up, points_only=args.points_only, formats=args.formats, controls=args.controls,
-                   scheduler=args.scheduler, force=args.force, task_timeout=args.task_timeout, report_path=args.report)
-    except SliceRigError as ex:
-        print(f"error: {ex}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("error: interrupted; only complete output sets were kept", file=sys.stderr)
-        return 130
+    parser.add_argument("--blender", metavar="PATH",
+                        help="rig in this Blender binary (4.2 or newer) instead of the bpy module: each worker is "
+                             "`PATH -b --factory-startup` importing Slice Rig from where this command found it")

@@ -1,6 +1,6 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """`python -m slice_rig rig`: the headless batch, run as a user runs it (a subprocess of
-this interpreter, so the same bpy), in worker processes and in-process. One corrupt file
+this interpreter, so the same bpy), in worker processes. One corrupt file
 fails on its own line; the good ones are still written; the exit status says so."""
 
 from __future__ import annotations
@@ -9,21 +9,18 @@ import json
 import os
 import subprocess
 import sys
-
 from pathlib import Path
 
 import bpy
 import numpy as np
 import pytest
 
-import slice_rig
 from slice_rig.core.pointio import write_ply
 from slice_rig.core.samples import make_sample
 from test_operators import glb_json
 
 GOOD = ("tube", "y_branch", "bent_tube")
 OUTPUTS = ("abc", "blend", "glb", "json")
-SCRIPT = Path(slice_rig.__file__).resolve().parent / "pipeline" / "batch.py"
 
 
 @pytest.fixture(scope="module")
@@ -89,19 +86,59 @@ def _alembic_frames(path: Path, frames) -> list[np.ndarray]:
     return out
 
 
-def test_the_blender_script_route_with_workers_and_an_animated_point_cache(scans, tmp_path):
-    """`blender -b --python pipeline/batch.py -- ...` runs this file as a script; here the
-    bpy module's interpreter does, which takes the same bootstrap and worker processes."""
+# A stand-in for the Blender binary (none on the test machines): the bpy module's
+# interpreter taking Blender's command line. Like Blender's own Python it cannot import
+# slice_rig until the worker's --python-expr puts the package's folder on its path.
+STAND_IN = f"""#!{sys.executable}
+import os, sys
+args = sys.argv[1:]
+with open(os.path.join(os.path.dirname(__file__), "calls"), "a") as log:
+    log.write(" ".join(args[:1]) + "\\n")
+import bpy
+if args == ["--version"]:
+    print("Blender", bpy.app.version_string)
+    sys.exit(0)
+assert args[:5] == ["-b", "--factory-startup", "--python-exit-code", "1", "--python-expr"], args
+sys.path[:] = [p for p in sys.path if not os.path.exists(os.path.join(p or ".", "slice_rig"))]
+exec(compile(args[5], "<python-expr>", "exec"), {{"__name__": "__main__"}})
+"""
+
+
+def test_workers_in_a_blender_binary_rig_an_animated_point_cache(scans, tmp_path):
+    """`slice-rig rig ... --blender PATH` rigs in the Blender binary at PATH, which finds
+    Slice Rig where this command found it (a checkout or a pip install, any folder name);
+    the command itself runs without bpy."""
+    blender = tmp_path / "bin" / "blender"
+    blender.parent.mkdir()
+    blender.write_text(STAND_IN)
+    blender.chmod(0o755)
     out = tmp_path / "out"
-    run = subprocess.run([sys.executable, str(SCRIPT), "--", str(scans / "tube.ply"), str(scans / "y_branch.ply"),
-                          "--out", str(out), "--jobs", "2", "--animate", "--points-only"],
-                         capture_output=True, text=True, timeout=180, env=dict(os.environ))
+    no_bpy = "import sys; sys.modules['bpy'] = None; from slice_rig.__main__ import main; sys.exit(main())"
+    run = subprocess.run([sys.executable, "-c", no_bpy, "rig", str(scans / "tube.ply"), str(scans / "y_branch.ply"),
+                          "--out", str(out), "--jobs", "2", "--animate", "--points-only", "--blender", str(blender)],
+                         capture_output=True, text=True, timeout=240, env=dict(os.environ))
     assert run.returncode == 0, run.stdout + run.stderr
+    calls = sorted((blender.parent / "calls").read_text().split())
+    assert calls == ["--version", "-b", "-b"], "asked its version once, then two workers ran in it"
     assert sorted(ln.split("] ")[1].split(":")[0] for ln in run.stdout.splitlines()) == ["tube.ply", "y_branch.ply"]
     rest, swung = _alembic_frames(out / "y_branch.abc", (1, 7))
     assert len(rest) == 4000, "every scan point is in the point cache"
     moved = np.linalg.norm(swung - rest, axis=1)
     assert moved.max() > 0.05 and np.median(moved) < moved.max(), "the cycle moves the limbs, not everything"
+
+
+@pytest.mark.parametrize("what, said", [("missing", "no such executable file"), ("not_blender", "is not Blender"),
+                                        ("old", "is Blender 3.6; Slice Rig needs 4.2 or newer")])
+def test_a_wrong_blender_binary_is_refused_before_any_work(scans, tmp_path, what, said):
+    binary = tmp_path / what
+    if what != "missing":
+        answer = "Blender 3.6.5" if what == "old" else "Python 3.11"
+        binary.write_text(f"#!/bin/sh\necho '{answer}'\n")
+        binary.chmod(0o755)
+    out = tmp_path / "out"
+    run = _rig(scans / "tube.ply", "--out", out, "--blender", binary)
+    assert run.returncode == 2 and run.stderr.startswith("error: --blender ") and said in run.stderr, run.stderr
+    assert not out.exists(), "nothing is written"
 
 
 def test_a_point_scan_goes_out_as_its_closed_skin_surface(scans, tmp_path):
