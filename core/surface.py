@@ -33,6 +33,7 @@ CELL = 1.5  # voxel side in point spacings: a random sampling leaves few of them
 MAX_CLOSE = 3  # voxels the occupancy grows (and then shrinks) by at most: gaps up to 2 x 3 voxels close
 SEALED = 0.25
 MAX_CELLS = 25_000  # occupied voxels at most: a denser scan gets wider voxels, not a heavier mesh
+MAX_POINTS = 500_000  # the surface is built on a random subset of at most this many (they fill MAX_CELLS voxels many times over)
 MAX_VOXELS = 24_000_000  # grid cells at most (a few bytes each); a larger one gets coarser voxels
 ONTO = 8  # a vertex settles on the plane of this many nearest points ...
 REACH = 1.5  # ... moving at most this many voxels
@@ -44,6 +45,8 @@ def skin_surface(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """A closed triangle mesh (vertices (V,3), triangles (T,3) facing out) around the
     points (N,3) of a scan."""
     p = np.asarray(points, np.float64)
+    if len(p) > MAX_POINTS:  # a denser scan only makes the same surface slower
+        p = p[np.sort(np.random.default_rng(0).choice(len(p), MAX_POINTS, replace=False))]
     spacing = sample_spacing(p, np.random.default_rng(0))
     lo, hi = p.min(axis=0), p.max(axis=0)
     # voxels CELL point spacings wide, wider where the surface would cross more than

@@ -165,9 +165,9 @@ def rig_file(path: str, out: str, animate: bool = False, external: bool = False,
                 walk_cycle(bpy, obj, arm)
             result.bones, result.points = len(arm.data.bones), len(obj.data.vertices)
             stored = blender_io.load_skeleton(obj)  # scene = R @ file, so file = scene @ R (rows)
-            in_file = stored.nodes @ rotation
-            write_skeleton_json(out_dir / f"{stem}.json", SimpleNamespace(nodes=in_file, edges=stored.edges,
-                                                                          radius=stored.radius))
+            graph = SimpleNamespace(nodes=stored.nodes @ rotation, edges=stored.edges, radius=stored.radius)
+            del stored  # its slices' point lists (a few entries per point) stay out of the exports' peak
+            write_skeleton_json(out_dir / f"{stem}.json", graph)
             # the exports before the .blend, as in the demo
             if "glb" in formats:
                 export_glb(bpy, obj, arm, out_dir / f"{stem}.glb")
