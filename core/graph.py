@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .cutting import frame
 from .neighbours import Grid, csr_rows
 from .sampling import voxel_keys
 
@@ -34,6 +35,12 @@ ACROSS = 0.8  # ... that run across the chain there (|cos| of plane normal and c
 LONG_REACH = 40.0
 INSIDE = 1.5
 THICKER = 2.0  # an end bridges to a node within 6 of its own radii plus this many of the node's
+# A bridge across a gap in the slices runs through the part it continues: at every step,
+# the scan's points in a slab across the bridge (half as thick as the thinner node's
+# radius) surround the way within INSIDE of the thicker node's radius, in at least
+# SURROUND of the four quadrants around it (one may be a hole). Between two legs or two
+# feet the slab across the gap holds none of them.
+SURROUND = 3
 
 
 @dataclass(frozen=True)
@@ -618,6 +625,37 @@ def _tip(points: np.ndarray, tip: np.ndarray, inner: np.ndarray, r: float) -> np
     return end
 
 
+def _through_scan(pos: np.ndarray, rad: np.ndarray, pairs: np.ndarray, grid: Grid) -> np.ndarray:
+    """Which bridges `pairs` run through the scan (`grid` holds its points), per SURROUND."""
+    if not len(pairs):
+        return np.zeros(0, bool)
+    a, b = pairs[:, 0], pairs[:, 1]
+    d = pos[b] - pos[a]
+    length = np.linalg.norm(d, axis=1)
+    d /= np.maximum(length, 1e-300)[:, None]
+    thin, thick = np.minimum(rad[a], rad[b]), np.maximum(rad[a], rad[b])
+    steps = np.maximum(1, np.ceil(length / thin).astype(np.int64))  # way points at most a radius apart
+    bridge = np.repeat(np.arange(len(pairs)), steps)
+    first = np.concatenate([[0], np.cumsum(steps)[:-1]])
+    t = (np.arange(len(bridge)) - first[bridge] + 0.5) / steps[bridge]
+    way = pos[a[bridge]] + (t * length[bridge])[:, None] * d[bridge]
+    ptr, idx = grid.radius(way, INSIDE * thick[bridge])
+    w = csr_rows(ptr)
+    rel = grid.points[idx] - way[w]
+    dw = d[bridge[w]]
+    off = np.einsum("ij,ij->i", rel, dw)
+    in_slab = np.abs(off) <= 0.5 * thin[bridge[w]]
+    flat = rel - off[:, None] * dw
+    u, v = frame(d)
+    x = np.einsum("ij,ij->i", flat, u[bridge[w]])
+    y = np.einsum("ij,ij->i", flat, v[bridge[w]])
+    quadrant = (x >= 0).astype(np.int64) * 2 + (y >= 0)
+    seen = np.zeros((len(way), 4), bool)
+    seen[w[in_slab], quadrant[in_slab]] = True
+    inside = seen.sum(axis=1) >= SURROUND
+    return np.bincount(bridge, weights=~inside, minlength=len(pairs)) == 0
+
+
 def _slice_axes(slice_normal: np.ndarray, node_of: np.ndarray, count: int) -> np.ndarray:
     """Each node's axis: the principal direction of its slices' (unsigned) plane normals."""
     outer = np.zeros((count, 3, 3))
@@ -653,13 +691,17 @@ def build_tree(slice_centre: np.ndarray, slice_normal: np.ndarray, slice_radius:
     check()
     # a part whose slices never overlap its neighbour's (the root of a thin tail, where
     # no seed closed; a hole in the scan) would be a tree of its own: bridge the gap where
-    # it is short, or where a chain's end points at the part beyond
+    # it is short, or where a chain's end points at the part beyond, and the way there
+    # runs through the scan (never across the air between two legs or two feet)
+    cgrid = Grid(points, max(float(spacing[0]) * 2.0, 1e-12))
     near = np.vstack([_near_pairs(pos, rad, axis), _end_bridges(pos, rad, axis, mst)])
+    part = component_labels(len(pos), mst[:, 0], mst[:, 1])
+    near = near[part[near[:, 0]] != part[near[:, 1]]]  # a pair within one part would close a loop
+    near = near[_through_scan(pos, rad, near, cgrid)]
     both = np.vstack([mst, near])
     cost = np.concatenate([np.zeros(len(mst)), _bridge_cost(pos, axis, near)])
     mst = minimum_spanning_forest(pos, both, keep_first=len(mst), weight=cost)
     check()
-    cgrid = Grid(points, max(float(spacing[0]) * 2.0, 1e-12))
     far = _long_bridges(pos, rad, axis, mst, cgrid)
     if len(far):
         mst = minimum_spanning_forest(pos, np.vstack([mst, far]), keep_first=len(mst))

@@ -6,7 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from slice_rig.core.graph import TRIM, TRIM_MIN, _join_axis, _long_bridges, _straight_axis, _unreliable_end
+from slice_rig.core.graph import (TRIM, TRIM_MIN, _join_axis, _long_bridges, _straight_axis, _through_scan,
+                                  _unreliable_end)
 from slice_rig.core.neighbours import Grid
 
 R = 0.05  # tube radius
@@ -52,6 +53,38 @@ def test_an_end_pointing_elsewhere_is_not_bridged():
     pos[n_a - 1] = pos[n_a - 2] + [R / 2, 0.0, 0.0]
     bridges = _long_bridges(pos, rad, axis, edges, _tube([(0.0, 1.0)]))
     assert all(n_a - 1 not in b for b in bridges.tolist())
+
+
+def _legs(gap: float, n: int = 6000) -> Grid:
+    """Two upright tubes of radius R side by side on the x axis, `gap` between their walls."""
+    rng = np.random.default_rng(1)
+    z = rng.uniform(0.0, 1.0, 2 * n)
+    phi = rng.uniform(0, 2 * np.pi, 2 * n)
+    x0 = np.where(np.arange(2 * n) < n, -1.0, 1.0) * (R + gap / 2)
+    return Grid(np.stack([x0 + R * np.cos(phi), R * np.sin(phi), z], axis=1), R / 4)
+
+
+def test_a_gap_along_a_tube_is_bridged_through_it_and_never_across_to_the_leg_beside_it():
+    """A bridge runs through the part it continues: along the tube the slab across the way
+    holds the tube's ring around it; across to the leg beside it the slab between them
+    holds no point, even with radii bloated 1.5-fold by oblique slices."""
+    scan = _legs(gap=2.0 * R)
+    x = R + R  # each leg's axis
+    pos = np.array([[-x, 0, 0.3], [-x, 0, 0.45], [-x, 0, 0.5], [x, 0, 0.5]])
+    rad = np.array([R, R, 1.5 * R, 1.5 * R])
+    pairs = np.array([[0, 1], [2, 3]])
+    np.testing.assert_array_equal(_through_scan(pos, rad, pairs, scan), [True, False])
+
+
+def test_a_bridge_across_a_hole_in_one_side_of_the_tube_is_kept():
+    """Three of the four quadrants round the way hold the ring: a hole in one side (a scan
+    gap) is no reason to leave the tube in two parts."""
+    rng = np.random.default_rng(2)
+    z, phi = rng.uniform(0.0, 1.0, 6000), rng.uniform(0, 2 * np.pi, 6000)
+    hole = (np.abs(z - 0.5) < 0.1) & (np.cos(phi) > 0) & (np.sin(phi) > 0)  # a quarter of the ring
+    pts = np.stack([R * np.cos(phi), R * np.sin(phi), z], axis=1)[~hole]
+    pos = np.array([[0.0, 0, 0.35], [0.0, 0, 0.65]])
+    assert _through_scan(pos, np.full(2, 2 * R), np.array([[0, 1]]), Grid(pts, R / 4)).all()
 
 
 def test_a_leg_leaves_the_hip_on_a_quarter_circle():
