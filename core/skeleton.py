@@ -12,7 +12,7 @@ from .condition import condition
 from .errors import Cancelled, SliceRigError
 from .graph import Tree, build_tree, minimum_spanning_forest, node_axes
 from .levels import build_levels, sample_spacing
-from .neighbours import Grid, csr_rows, run_positions
+from .neighbours import Grid, csr_rows
 from .params import SkeletonParams
 from .slices import Slices, find_slices
 from .thin import ThinParts, follow_thin, uncovered
@@ -34,10 +34,7 @@ Progress = Callable[[float, str], None]
 
 @dataclass(frozen=True, eq=False)
 class Skeleton:
-    """A curve-skeleton tree and the slices that made it.
-
-    Slice members and the slices of every point are CSR arrays (ptr, idx) over the input
-    points, so memory stays linear in the number of points."""
+    """A curve-skeleton tree and the slices that made it, with the slices of every input point."""
 
     nodes: np.ndarray  # (M,3) world-space skeleton points
     edges: np.ndarray  # (E,2) tree edges, one tree per connected part
@@ -47,10 +44,13 @@ class Skeleton:
     slice_normal: np.ndarray  # (S,3) plane normal
     slice_radius: np.ndarray  # (S,) mean distance from the centre to its points
     slice_node: np.ndarray  # (S,) skeleton node the slice belongs to
-    slice_ptr: np.ndarray  # (S+1,) members of slice s: slice_idx[slice_ptr[s]:slice_ptr[s+1]]
-    slice_idx: np.ndarray  # input point indices
-    point_ptr: np.ndarray  # (N+1,) slices of point i: point_idx[point_ptr[i]:point_ptr[i+1]]
-    point_idx: np.ndarray  # slice indices
+    # the slices of every input point, as cut: point i is in the slices of its group
+    # g = point_group[i], group_idx[group_ptr[g]:group_ptr[g+1]] (a group is one point of
+    # the level the planes were cut on, so a five-million-point scan keeps a table of its
+    # few hundred thousand groups, not one of some fifty million memberships)
+    point_group: np.ndarray  # (N,)
+    group_ptr: np.ndarray  # (G+1,)
+    group_idx: np.ndarray  # slice indices
     seconds: float
     noisy: bool  # the scan measured noisy: its positions were averaged before cutting (core/denoise.py)
     # what was used and found, in scene units where a length: points, distinct, merged,
@@ -69,6 +69,16 @@ class Skeleton:
     @property
     def degree(self) -> np.ndarray:
         return np.bincount(self.edges.ravel(), minlength=len(self.nodes))
+
+    def slices_of(self, point: int) -> np.ndarray:
+        """The slices input point `point` belongs to."""
+        g = self.point_group[point]
+        return self.group_idx[self.group_ptr[g] : self.group_ptr[g + 1]]
+
+    @property
+    def slice_count(self) -> np.ndarray:
+        """(N,) how many slices each input point belongs to."""
+        return np.diff(self.group_ptr)[self.point_group]
 
 
 def validate_points(points: np.ndarray, faces: np.ndarray | None = None) -> np.ndarray:
@@ -208,9 +218,8 @@ def extract_skeleton(points: np.ndarray, normals: np.ndarray | None = None,
 
     report(0.9, "mapping slices to points")
     check()
-    point_voxel = fine.base[fine.of_point[cond.of_input]]  # input point -> conditioned -> fine -> level 0
-    point_ptr, point_idx, slice_ptr, slice_idx = _expand_members(slices.member_ptr, slices.member_idx,
-                                                                 point_voxel, len(levels[0].points))
+    point_group = fine.base[fine.of_point[cond.of_input]]  # input point -> conditioned -> fine -> level 0
+    group_ptr, group_idx = _slices_of_groups(slices.member_ptr, slices.member_idx, len(levels[0].points))
     axis = node_axes(tree.nodes, tree.edges)
     report(1.0, "done")
     k = cond.scale
@@ -219,7 +228,8 @@ def extract_skeleton(points: np.ndarray, normals: np.ndarray | None = None,
             "angle_step": params.angle_step, "noisy": bool(noisy), "slice_nodes": slice_nodes,
             "thin_nodes": len(thin.nodes), "coverage": round(coverage, 4)}
     return Skeleton(cond.to_world(tree.nodes), tree.edges, tree.radius * k, axis, cond.to_world(slices.centre),
-                    slices.normal, slices.radius * k, slice_node, slice_ptr, slice_idx, point_ptr, point_idx,
+                    slices.normal, slices.radius * k, slice_node, point_group.astype(_index(len(group_ptr))),
+                    group_ptr.astype(_index(len(group_idx))), group_idx.astype(_index(len(slices.centre))),
                     time.perf_counter() - start, noisy, meta)
 
 
@@ -246,49 +256,15 @@ def _with_thin(tree: Tree, slices: Slices, thin: ThinParts, on_base: np.ndarray)
                    np.concatenate([slices.member_idx, pairs[:, 1]]), slices.reached))
 
 
-def _expand_members(ptr: np.ndarray, idx: np.ndarray, voxel: np.ndarray, n_vox: int):
-    """Slice membership over level-0 voxels -> over every input point (both directions).
-
-    At five million points there are some 55 million memberships: the index arrays are
-    int32 whenever they fit, and both directions are gathered from the small voxel-level
-    tables a few million entries at a time (no temporary of the output's size), never
-    argsorted at full size."""
-    n_slices = len(ptr) - 1
+def _slices_of_groups(ptr: np.ndarray, idx: np.ndarray, n_groups: int) -> tuple[np.ndarray, np.ndarray]:
+    """Slice members over the level-0 points (CSR ptr, idx) -> the slices of every
+    level-0 point (CSR over the points, slices in order)."""
     rows = csr_rows(ptr)
-    # voxel -> slices (CSR), and voxel -> its input points (CSR)
     order = np.argsort(idx, kind="stable")
-    v_ptr = np.concatenate([[0], np.cumsum(np.bincount(idx, minlength=n_vox))])
-    v_slices = rows[order]
-    vox_count = np.bincount(voxel, minlength=n_vox)
-    vp_ptr = np.concatenate([[0], np.cumsum(vox_count)])
-    vp_points = np.argsort(voxel, kind="stable")
-    # point -> slices: each point takes its voxel's list
-    counts = np.diff(v_ptr)[voxel]
-    point_ptr = np.concatenate([[0], np.cumsum(counts)])
-    total = int(point_ptr[-1])
-    wide = np.int64 if max(total, len(voxel), n_slices) >= 2**31 - 1 else np.int32
-    point_idx = _gather(v_slices.astype(wide), v_ptr[:-1], np.diff(v_ptr), voxel, point_ptr)
-    # slice -> points: each slice takes the points of its voxels, voxel by voxel
-    member_ptr = np.concatenate([[0], np.cumsum(vox_count[idx])])  # where each membership's points begin
-    slice_ptr = member_ptr[ptr]  # memberships are in slice order
-    slice_idx = _gather(vp_points.astype(wide), vp_ptr[:-1], vox_count, idx, member_ptr)
-    return point_ptr, point_idx, slice_ptr, slice_idx
+    group_ptr = np.concatenate([[0], np.cumsum(np.bincount(idx, minlength=n_groups))])
+    return group_ptr, rows[order]
 
 
-_GATHER = 1 << 22  # entries gathered at once (a 32 MB int64 position buffer)
-
-
-def _gather(source: np.ndarray, start: np.ndarray, count: np.ndarray, items: np.ndarray,
-            out_ptr: np.ndarray) -> np.ndarray:
-    """The runs source[start[i]:start[i]+count[i]] for i in `items`, one after the other
-    (`out_ptr`: where each item's run begins, and the total), built in pieces of about
-    _GATHER entries so that the int64 positions never take the output's size."""
-    out = np.empty(int(out_ptr[-1]), source.dtype)
-    lo = 0
-    while lo < len(items):
-        hi = int(np.searchsorted(out_ptr, out_ptr[lo] + _GATHER, side="right")) - 1
-        hi = min(max(hi, lo + 1), len(items))
-        part = items[lo:hi]
-        out[out_ptr[lo] : out_ptr[hi]] = source[run_positions(start[part], count[part])]
-        lo = hi
-    return out
+def _index(count: int):
+    """The integer type for indices up to `count`: int32 whenever it holds them."""
+    return np.int32 if count < 2**31 - 1 else np.int64

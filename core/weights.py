@@ -37,7 +37,7 @@ import numpy as np
 from .bones import Bones
 from .errors import SliceRigError
 from .levels import sample_spacing
-from .neighbours import Grid
+from .neighbours import Grid, run_positions
 
 INFLUENCES = 4  # per point; what glTF and game engines accept
 BLEND = 0.4  # half-width of the blend across a joint, in the point's mean slice radius
@@ -65,12 +65,14 @@ class Weights:
     fallback: int  # points no slice reached, weighted 1 to the nearest bone
 
 
-def bind_weights(points: np.ndarray, point_ptr: np.ndarray, point_idx: np.ndarray, slice_centre: np.ndarray,
-                 slice_radius: np.ndarray, bones: Bones, blend: float = BLEND) -> Weights:
-    """Weights of points (N,3) from their slices (CSR point_ptr (N+1,), point_idx into the
-    S slices) and the slices' centres (S,3) and radii (S,). Reads only bones.head,
+def bind_weights(points: np.ndarray, point_group: np.ndarray, group_ptr: np.ndarray, group_idx: np.ndarray,
+                 slice_centre: np.ndarray, slice_radius: np.ndarray, bones: Bones, blend: float = BLEND) -> Weights:
+    """Weights of points (N,3) from their slices (point i is in the slices of group
+    g = point_group[i]: group_idx[group_ptr[g]:group_ptr[g+1]], indices into the S
+    slices) and the slices' centres (S,3) and radii (S,). Reads only bones.head,
     bones.tail and bones.deform."""
-    p, ptr, idx, centre, radius = _check(points, point_ptr, point_idx, slice_centre, slice_radius)
+    p, group, ptr, idx, centre, radius = _check(points, point_group, group_ptr, group_idx, slice_centre,
+                                                slice_radius)
     if not (np.isfinite(blend) and blend > 0):
         raise SliceRigError(f"The joint blend must be a positive number of radii; got {blend}.")
     deform = np.flatnonzero(np.asarray(bones.deform, bool))
@@ -87,26 +89,26 @@ def bind_weights(points: np.ndarray, point_ptr: np.ndarray, point_idx: np.ndarra
     out_bone = np.zeros((n, INFLUENCES), np.int32)  # (n,4) per point: int32 keeps 5M points light
     out_weight = np.zeros((n, INFLUENCES))
     own_radius = np.zeros(n)  # each point's mean slice radius
-    counts = np.diff(ptr)
+    group_counts = np.diff(ptr)
     # both temporaries stay under _CHUNK elements: the tally and the gathered votes
-    per_row = max(b, INFLUENCES * (len(idx) / max(n, 1)))
+    per_row = max(b, INFLUENCES * float(np.mean(group_counts[group])) if n else 1.0)
     rows_per_chunk = max(1, int(_CHUNK // per_row))
     for start in range(0, n, rows_per_chunk):
         stop = min(n, start + rows_per_chunk)
-        lo, hi = int(ptr[start]), int(ptr[stop])
-        if hi == lo:
+        counts = group_counts[group[start:stop]]
+        if not counts.any():
             continue
         # dense (rows, bones) tally of this chunk's votes: one bincount, no Python per point.
         # Most slices vote for one bone; only the entries of the others gather 4 columns.
-        row = np.repeat(np.arange(stop - start), counts[start:stop])
-        s = idx[lo:hi]
+        row = np.repeat(np.arange(stop - start), counts)
+        s = idx[run_positions(ptr[group[start:stop]], counts)]
         mixed = np.flatnonzero(split[s])
         key = np.concatenate([row * b + vote_bone[s, 0], (row[mixed, None] * b + vote_bone[s[mixed], 1:]).ravel()])
         share = np.concatenate([vote_weight[s, 0], vote_weight[s[mixed], 1:].ravel()])
         tally = np.bincount(key, weights=share, minlength=(stop - start) * b)
         out_bone[start:stop], out_weight[start:stop] = _top(tally.reshape(stop - start, b))
         own_radius[start:stop] = (np.bincount(row, weights=radius[s], minlength=stop - start)
-                                  / np.maximum(counts[start:stop], 1))
+                                  / np.maximum(counts, 1))
 
     # the candidates' shares from where each point lies along them
     voted = np.flatnonzero(out_weight.sum(axis=1) > 0)
@@ -255,10 +257,11 @@ def _top(tally: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return bone, weight
 
 
-def _check(points, point_ptr, point_idx, slice_centre, slice_radius):
+def _check(points, point_group, group_ptr, group_idx, slice_centre, slice_radius):
     p = np.asarray(points, np.float64)
-    ptr = np.asarray(point_ptr)
-    idx = np.asarray(point_idx)
+    group = np.asarray(point_group)
+    ptr = np.asarray(group_ptr)
+    idx = np.asarray(group_idx)
     centre = np.asarray(slice_centre, np.float64)
     radius = np.asarray(slice_radius, np.float64)
     if p.ndim != 2 or p.shape[1] != 3:
@@ -269,12 +272,13 @@ def _check(points, point_ptr, point_idx, slice_centre, slice_radius):
         raise SliceRigError(f"Slices need (S, 3) centres and (S,) radii; got {centre.shape} and {radius.shape}.")
     if not (np.all(np.isfinite(centre)) and np.all(np.isfinite(radius))):
         raise SliceRigError("The stored slices have NaN or infinite values; extract the skeleton again.")
-    if ptr.shape != (len(p) + 1,) or not np.issubdtype(ptr.dtype, np.integer) or \
-            not np.issubdtype(idx.dtype if idx.size else np.dtype(np.int64), np.integer):
+    integers = all(np.issubdtype(a.dtype if a.size else np.dtype(np.int64), np.integer) for a in (group, ptr, idx))
+    if group.shape != (len(p),) or ptr.ndim != 1 or len(ptr) < 1 or not integers:
         raise SliceRigError(f"The point -> slice table does not fit {len(p)} points; extract the skeleton again "
                             "(the stored slices belong to a different mesh).")
-    if ptr[0] != 0 or ptr[-1] != len(idx) or np.any(np.diff(ptr) < 0):
+    if ptr[0] != 0 or ptr[-1] != len(idx) or np.any(np.diff(ptr) < 0) or \
+            (len(group) and (group.min() < 0 or group.max() >= len(ptr) - 1)):
         raise SliceRigError("The point -> slice table is corrupt; extract the skeleton again.")
     if len(idx) and (idx.min() < 0 or idx.max() >= len(centre)):
         raise SliceRigError("The point -> slice table refers to missing slices; extract the skeleton again.")
-    return p, ptr.astype(np.int64), idx, centre, radius  # idx stays int32: 55M memberships at 5M points
+    return p, group, ptr.astype(np.int64), idx, centre, radius

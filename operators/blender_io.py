@@ -5,7 +5,7 @@ Where things live:
 - Points are read in world space from the original (undeformed) data of a mesh (with or
   without faces) or a Point Cloud object, with foreach_get into numpy buffers.
 - The stored skeleton and slice correspondences are ID-property arrays inside the
-  object's own property group (``obj.slice_rig["point_idx"]`` ...). ID properties are
+  object's own property group (``obj.slice_rig["group_idx"]`` ...). ID properties are
   part of the object datablock, so they are saved in the .blend, restored by undo, copied
   with the object, and need no extra datablock; the arrays go in and out through the
   buffer protocol (no per-element Python). They are in world space together with the
@@ -44,7 +44,10 @@ _BONE_GROUP_KEY = "slice_rig_group"  # on each bone: the vertex group we wrote f
 MADE = {"ARMATURE", "SKELETON", "SKIN", "METARIG"}
 
 # Keys of the ID-property arrays inside Object.slice_rig.
-_STORED = ("matrix", "nodes", "edges", "radius", "slice_centre", "slice_radius", "point_ptr", "point_idx")
+_STORED = ("matrix", "nodes", "edges", "radius", "slice_centre", "slice_radius", "point_group", "group_ptr",
+           "group_idx")
+# stored before groups existed: the slices of each point (a point is its own group)
+_PER_POINT = ("point_ptr", "point_idx")
 
 
 def _has_point_clouds() -> bool:
@@ -203,25 +206,30 @@ class Stored:
     radius: np.ndarray
     slice_centre: np.ndarray
     slice_radius: np.ndarray
-    point_ptr: np.ndarray
-    point_idx: np.ndarray
+    point_group: np.ndarray
+    group_ptr: np.ndarray
+    group_idx: np.ndarray
 
     @property
     def n_points(self) -> int:
-        return len(self.point_ptr) - 1
+        return len(self.point_group)
 
 
 def has_skeleton(obj) -> bool:
     group = obj.slice_rig
-    return all(key in group for key in _STORED)
+    keys = set(group.keys())
+    return keys.issuperset(_STORED) or keys.issuperset(_STORED[:6] + _PER_POINT)
 
 
 def store_skeleton(obj, skeleton) -> None:
     """Keep what Build and Rebind need: the tree, and the slices with their members."""
-    if int(skeleton.point_ptr[-1]) >= 2**31:
-        raise SliceRigError(f"'{obj.name}': too many slice memberships to store ({int(skeleton.point_ptr[-1])}); "
-                            "raise Seed Spacing or lower Plane Points")
+    if len(skeleton.group_idx) >= 2**31:
+        raise SliceRigError(f"'{obj.name}': too many slice memberships to store ({len(skeleton.group_idx)}); "
+                            "lower Plane Points")
     group = obj.slice_rig
+    for key in _PER_POINT:
+        if key in group:
+            del group[key]
     group["fingerprint"] = fingerprint(obj)
     group["matrix"] = world_matrix(obj).ravel()
     group["nodes"] = np.ascontiguousarray(skeleton.nodes, dtype=np.float64).ravel()
@@ -229,8 +237,9 @@ def store_skeleton(obj, skeleton) -> None:
     group["radius"] = np.ascontiguousarray(skeleton.radius, dtype=np.float64)
     group["slice_centre"] = np.ascontiguousarray(skeleton.slice_centre, dtype=np.float64).ravel()
     group["slice_radius"] = np.ascontiguousarray(skeleton.slice_radius, dtype=np.float64)
-    group["point_ptr"] = np.ascontiguousarray(skeleton.point_ptr, dtype=np.int32)
-    group["point_idx"] = np.ascontiguousarray(skeleton.point_idx, dtype=np.int32)
+    group["point_group"] = np.ascontiguousarray(skeleton.point_group, dtype=np.int32)
+    group["group_ptr"] = np.ascontiguousarray(skeleton.group_ptr, dtype=np.int32)
+    group["group_idx"] = np.ascontiguousarray(skeleton.group_idx, dtype=np.int32)
 
 
 def _array(group, key, dtype, width=None) -> np.ndarray:
@@ -256,8 +265,12 @@ def load_skeleton(obj) -> Stored:
         scale = abs(np.linalg.det(moved[:3, :3])) ** (1 / 3)
         nodes, centre = _apply(moved, nodes), _apply(moved, centre)
         radius, slice_radius = radius * scale, slice_radius * scale
-    return Stored(nodes, _array(g, "edges", np.int64, 2), radius, centre, slice_radius,
-                  _array(g, "point_ptr", np.int64), _array(g, "point_idx", np.int64))
+    if "point_group" in g:
+        groups = _array(g, "point_group", np.int32), _array(g, "group_ptr", np.int64), _array(g, "group_idx", np.int32)
+    else:
+        ptr = _array(g, "point_ptr", np.int64)
+        groups = np.arange(len(ptr) - 1, dtype=np.int32), ptr, _array(g, "point_idx", np.int32)
+    return Stored(nodes, _array(g, "edges", np.int64, 2), radius, centre, slice_radius, *groups)
 
 
 def check_unchanged(obj, stored: Stored) -> None:
@@ -275,7 +288,7 @@ def check_unchanged(obj, stored: Stored) -> None:
 
 def clear_skeleton(obj) -> None:
     group = obj.slice_rig
-    for key in (*_STORED, "fingerprint"):
+    for key in (*_STORED, *_PER_POINT, "fingerprint"):
         if key in group:
             del group[key]
 

@@ -168,7 +168,7 @@ def _bones(name: str, nodes, edges, radius, bone_length: float, up: str) -> Bone
 
 def _weights(name: str, points, stored, bones: Bones):
     try:
-        return bind_weights(points, stored.point_ptr, stored.point_idx, stored.slice_centre,
+        return bind_weights(points, stored.point_group, stored.group_ptr, stored.group_idx, stored.slice_centre,
                             stored.slice_radius, bones)
     except SliceRigError as ex:
         raise _named(name, ex) from None

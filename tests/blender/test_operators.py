@@ -16,7 +16,8 @@ from slice_rig.operators import background, steps
 from slice_rig.pipeline import demo
 
 OPS = ("extract", "build", "bind", "rebind", "remove", "auto")
-STORED = ("matrix", "nodes", "edges", "radius", "slice_centre", "slice_radius", "point_ptr", "point_idx")
+STORED = ("matrix", "nodes", "edges", "radius", "slice_centre", "slice_radius", "point_group", "group_ptr",
+          "group_idx")
 
 
 # ------------------------------------------------------------------------------ helpers
@@ -232,6 +233,31 @@ def test_step_by_step_on_a_vertex_only_cloud(addon, capfd):
     assert len(obj.vertex_groups) == 0 and len(obj.modifiers) == 0 and obj.parent is None
     assert len(bpy.data.armatures) == 0 and sorted(bpy.data.meshes.keys()) == [obj.data.name]
     assert obj.slice_rig.state == "NONE" and "nodes" not in obj.slice_rig
+
+
+def test_a_skeleton_stored_per_point_by_an_earlier_release_still_rebinds(addon):
+    """Earlier releases stored each point's own slice list (point_ptr, point_idx); a .blend
+    saved then rebinds to the same weights, and the next extraction stores groups again."""
+    obj = sample_object("tube", 2000)
+    select_only(obj)
+    assert bpy.ops.object.slice_rig_auto() == {"FINISHED"}
+
+    def weights() -> dict:
+        names = {vg.index: vg.name for vg in obj.vertex_groups}
+        return {(v.index, names[e.group]): round(e.weight, 3) for v in obj.data.vertices for e in v.groups}
+
+    before = weights()
+    g = obj.slice_rig
+    group, ptr, idx = (np.asarray(g[k], np.int64) for k in ("point_group", "group_ptr", "group_idx"))
+    counts = np.diff(ptr)[group]
+    g["point_ptr"] = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
+    g["point_idx"] = np.concatenate([idx[ptr[k]:ptr[k + 1]] for k in group]).astype(np.int32)
+    for key in ("point_group", "group_ptr", "group_idx"):
+        del g[key]
+    assert bpy.ops.object.slice_rig_rebind() == {"FINISHED"}
+    assert weights() == before
+    assert bpy.ops.object.slice_rig_extract() == {"FINISHED"}
+    assert "point_group" in obj.slice_rig and "point_idx" not in obj.slice_rig
 
 
 def test_preserve_volume_is_a_setting_that_rebind_applies(addon):
@@ -464,11 +490,11 @@ def test_undo_restores_the_scene_before_the_rig(addon):
     assert bpy.ops.ed.undo() == {"FINISHED"}
     assert snapshot() == before
     obj = bpy.data.objects["tube"]  # undo reloads the data: old Python references are stale
-    assert obj.slice_rig.armature is None and "point_idx" not in obj.slice_rig
+    assert obj.slice_rig.armature is None and "group_idx" not in obj.slice_rig
     assert bpy.ops.ed.redo() == {"FINISHED"}
     obj = bpy.data.objects["tube"]
     assert obj.slice_rig.state == "BOUND" and obj.slice_rig.armature is not None
-    assert len(obj.slice_rig["point_ptr"]) == len(obj.data.vertices) + 1, "the stored slices come back too"
+    assert len(obj.slice_rig["point_group"]) == len(obj.data.vertices), "the stored slices come back too"
 
 
 # ------------------------------------------------------------------ installed extension

@@ -342,7 +342,7 @@ def test_stored_slices_survive_save_and_reload_so_rebind_needs_no_extract(rig, t
     bpy.ops.wm.save_as_mainfile(filepath=path)
     bpy.ops.wm.open_mainfile(filepath=path, load_ui=False)
     obj = bpy.data.objects["tube"]
-    assert len(obj.slice_rig["point_ptr"]) == len(obj.data.vertices) + 1
+    assert len(obj.slice_rig["point_group"]) == len(obj.data.vertices)
     # Move the armature's last bone tip a little: Rebind re-weights from the stored slices.
     arm = obj.slice_rig.armature
     select_only(arm)

@@ -15,6 +15,7 @@ import pytest
 
 import slice_rig.core
 from slice_rig.core.errors import Cancelled, SliceRigError
+from slice_rig.core.neighbours import run_positions
 from slice_rig.core.pointio import write_ply
 from slice_rig.core.samples import make_sample
 from slice_rig.core.skeleton import extract_skeleton
@@ -150,7 +151,7 @@ def test_a_noisy_tube_is_averaged_into_one_centred_chain(tube):
     noisy = make_sample("tube", "noise", N_POINTS, seed=1)
     sk = extract_skeleton(noisy.points)
     assert sk.noisy and not tube[1].noisy
-    assert np.diff(sk.point_ptr).min() >= 1, "every input point is in a slice, averaged or not"
+    assert sk.slice_count.min() >= 1, "every input point is in a slice, averaged or not"
     assert (sk.junctions, sk.ends, _parts(len(sk.nodes), sk.edges)) == (0, 2, 1)
     true_radius = float(noisy.truth.radius.mean())
     off_axis = np.linalg.norm(sk.nodes[:, :2] - noisy.truth.nodes[0, :2], axis=1)
@@ -186,29 +187,33 @@ def test_result_is_a_tree_with_consistent_arrays(shape, tube, y_branch):
     m, s, n = len(sk.nodes), len(sk.slice_centre), len(sample.points)
     assert sk.nodes.shape == (m, 3) and sk.radius.shape == (m,) and sk.axis.shape == (m, 3)
     assert sk.edges.shape == (m - _parts(m, sk.edges), 2)  # a forest: one tree per part
-    assert sk.slice_ptr.shape == (s + 1,) and sk.slice_ptr[-1] == len(sk.slice_idx)
-    assert sk.point_ptr.shape == (n + 1,) and sk.point_ptr[-1] == len(sk.point_idx)
-    assert sk.slice_idx.min() >= 0 and sk.slice_idx.max() < n
+    assert sk.point_group.shape == (n,) and sk.group_ptr[-1] == len(sk.group_idx)
+    assert sk.point_group.min() >= 0 and sk.point_group.max() < len(sk.group_ptr) - 1
+    assert np.all(np.diff(sk.group_ptr) >= 0) and sk.group_idx.min() >= 0 and sk.group_idx.max() < s
     assert np.all(np.isfinite(sk.nodes)) and np.all(sk.radius > 0)
-    # the two membership tables are transposes of each other
-    by_point = np.repeat(np.arange(n), np.diff(sk.point_ptr)) * s + sk.point_idx
-    by_slice = sk.slice_idx * s + np.repeat(np.arange(s), np.diff(sk.slice_ptr))
-    assert np.array_equal(np.sort(by_point), np.sort(by_slice))
+    # every slice holds some points, and each point lies on its slices' rings (their
+    # centres about one slice radius away)
+    assert len(np.unique(sk.group_idx)) == s
+    i = np.arange(0, n, 97)
+    near = [np.min(np.linalg.norm(sk.slice_centre[sk.slices_of(k)] - sample.points[k], axis=1)
+                   / sk.slice_radius[sk.slices_of(k)]) for k in i]
+    assert np.max(near) < 3.0
 
 
 @pytest.mark.parametrize("shape", ["tube", "y_branch", "legs"])
 def test_every_point_is_in_a_slice(shape, tube, y_branch, legs):
     sk = {"tube": tube[1], "y_branch": y_branch[1], "legs": legs[2]}[shape]
-    per_point = np.diff(sk.point_ptr)
+    per_point = sk.slice_count
     assert per_point.min() >= 1, f"{int((per_point == 0).sum())} points are in no slice"
 
 
 def test_two_parallel_legs_never_share_a_slice(legs):
     _, leg, sk = legs
-    s = len(sk.slice_ptr) - 1
-    row = np.repeat(np.arange(s), np.diff(sk.slice_ptr))
-    member_leg = leg[sk.slice_idx]
-    has = [np.bincount(row[member_leg == k], minlength=s) > 0 for k in (0, 1)]
+    s = len(sk.slice_centre)
+    counts = sk.slice_count
+    member_leg = np.repeat(leg, counts)
+    member_slice = sk.group_idx[run_positions(sk.group_ptr[sk.point_group], counts)]
+    has = [np.bincount(member_slice[member_leg == k], minlength=s) > 0 for k in (0, 1)]
     both = np.flatnonzero(has[0] & has[1])
     assert len(both) == 0, (f"{len(both)} of {s} slices hold points of both legs, e.g. slice {both[0]} "
                             f"centred at {np.round(sk.slice_centre[both[0]], 3).tolist()}")

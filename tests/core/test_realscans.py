@@ -62,11 +62,10 @@ def test_repeated_points_are_merged_and_every_copy_is_bound():
     sk = extract_skeleton(soup)
     assert (sk.junctions, sk.ends, _parts(len(sk.nodes), sk.edges)) == (0, 2, 1)
     assert sk.meta["merged"] == 2 * 6000 and sk.meta["distinct"] == 6000
-    counts = np.diff(sk.point_ptr)
+    counts = sk.slice_count
     assert len(counts) == len(soup) and counts.min() > 0
     # each copy of a point has exactly its original's slices
-    first, copy = sk.point_idx[sk.point_ptr[0]:sk.point_ptr[1]], sk.point_idx[sk.point_ptr[6000]:sk.point_ptr[6001]]
-    np.testing.assert_array_equal(first, copy)
+    np.testing.assert_array_equal(sk.slices_of(0), sk.slices_of(6000))
 
 
 @pytest.mark.parametrize("scale,offset", [(1e-5, 0.0), (1e6, 0.0), (1.0, 1e9), (1e-3, -3e7)])
@@ -92,7 +91,7 @@ def test_isolated_points_are_dropped_but_still_weighted():
     sk = extract_skeleton(np.vstack([sample.points, strays]))
     assert sk.meta["outliers"] >= 10
     assert (sk.junctions, sk.ends, _parts(len(sk.nodes), sk.edges)) == (0, 2, 1)
-    assert np.diff(sk.point_ptr)[-12:].min() > 0  # the strays join their nearest kept point's slices
+    assert sk.slice_count[-12:].min() > 0  # the strays join their nearest kept point's slices
 
 
 def test_a_coarse_mesh_is_sampled_by_its_faces():
@@ -103,7 +102,7 @@ def test_a_coarse_mesh_is_sampled_by_its_faces():
     assert (sk.junctions, sk.ends, _parts(len(sk.nodes), sk.edges)) == (0, 2, 1)
     assert sk.meta["surface_samples"] >= 20_000
     assert np.median(_axis_error(sk.nodes, 1.0, 0.08)) < 0.1
-    assert len(sk.point_ptr) == len(verts) + 1 and np.diff(sk.point_ptr).min() > 0  # every vertex bound
+    assert len(sk.point_group) == len(verts) and sk.slice_count.min() > 0  # every vertex bound
     with pytest.raises(SliceRigError, match="at least 200"):
         extract_skeleton(verts)  # without its faces, 114 vertices are too few
 
@@ -188,7 +187,7 @@ def test_real_models_that_used_to_break(name):
         return
     assert len(sk.edges) and sk.meta["coverage"] >= 0.5
     # nearly every point has slices (the rest, off every followed part, bind to the nearest bone)
-    assert len(sk.point_ptr) == len(scan.points) + 1 and np.mean(np.diff(sk.point_ptr) > 0) > 0.75
+    assert len(sk.point_group) == len(scan.points) and np.mean(sk.slice_count > 0) > 0.75
 
 
 # ------------------------------------------------------------------ chains named on real scans

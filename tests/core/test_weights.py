@@ -49,7 +49,7 @@ def test_rows_sum_to_one_with_at_most_four_bones(tube):
     points, (ptr, idx, centre, radius) = tube
     bones = skeleton_to_bones(np.linspace([0, 0, 0], [0, 0, 1], 41), np.stack([np.arange(40), np.arange(1, 41)], 1),
                               np.full(41, R), bone_length=1.5)
-    w = bind_weights(points, ptr, idx, centre, radius, bones)
+    w = bind_weights(points, np.arange(len(points)), ptr, idx, centre, radius, bones)
     assert w.bone.shape == w.weight.shape == (len(points), 4)
     assert w.bone.dtype == np.int32 and w.weight.dtype == np.float32
     assert np.allclose(w.weight.sum(1), 1.0, atol=1e-6)
@@ -60,7 +60,7 @@ def test_rows_sum_to_one_with_at_most_four_bones(tube):
 
 def test_rigid_far_from_the_joint_and_blended_at_it(tube):
     points, (ptr, idx, centre, radius) = tube
-    w = bind_weights(points, ptr, idx, centre, radius, two_bones())
+    w = bind_weights(points, np.arange(len(points)), ptr, idx, centre, radius, two_bones())
     own = (points[:, 2] > 0.5).astype(int)
     gap = np.abs(points[:, 2] - 0.5)
     far = (gap > R) & (np.diff(ptr) > 0)
@@ -79,7 +79,7 @@ def test_point_without_slices_falls_back_to_nearest_bone(tube):
     keep = np.repeat(~np.isin(np.arange(len(points)), lonely), counts)
     counts[lonely] = 0
     ptr2 = np.concatenate([[0], np.cumsum(counts)])
-    w = bind_weights(points, ptr2, idx[keep], centre, radius, two_bones())
+    w = bind_weights(points, np.arange(len(points)), ptr2, idx[keep], centre, radius, two_bones())
     expected_fallback = int(np.sum(counts == 0))
     assert w.fallback == expected_fallback >= 3
     assert np.array_equal(w.bone[lonely, 0], [0, 0, 1]) and np.all(w.weight[lonely, 0] == 1)
@@ -92,7 +92,7 @@ def test_rebind_uses_only_the_new_bones(tube):
     tail = np.array([[0, 0, 0.3], [0, 0, 0.7], [0, 0, 1.0], [0.6, 0, 0.5]], float)
     bones = Bones(("a", "b", "c", "ik"), head, tail, np.array([-1, 0, 1, -1]), np.array([False, True, True, False]),
                   np.tile([0, -1.0, 0], (4, 1)), np.array([0, 0, 0, -1]), np.array([True, True, True, False]))
-    w = bind_weights(points, ptr, idx, centre, radius, bones)
+    w = bind_weights(points, np.arange(len(points)), ptr, idx, centre, radius, bones)
     main = w.bone[:, 0]
     z = points[:, 2]
     assert np.all(main[(z > 0.05) & (z < 0.3 - R)] == 0)
@@ -110,7 +110,7 @@ def test_linear_blend_skinning_bend_is_smooth(tube):
     """Bend the second bone 60 degrees about its head with LBS: the rest stays rigid, and
     the fold at the joint stretches no neighbourhood more than 3x."""
     points, (ptr, idx, centre, radius) = tube
-    w = bind_weights(points, ptr, idx, centre, radius, two_bones())
+    w = bind_weights(points, np.arange(len(points)), ptr, idx, centre, radius, two_bones())
     joint = np.array([0, 0, 0.5])
     rigid = [points, (points - joint) @ _rotation_x(np.radians(60)).T + joint]
     posed = sum(np.where(w.bone == k, w.weight, 0).sum(1)[:, None] * rigid[k] for k in (0, 1))
@@ -133,16 +133,40 @@ def test_linear_blend_skinning_bend_is_smooth(tube):
     assert np.percentile(now / rest, 99.9) < 3.0
 
 
+def test_points_sharing_a_group_are_weighted_as_their_own_slices(tube):
+    """The extractor keeps one slice list per group (a point of the level it cut on) and
+    the group of every point: binding through the groups gives what binding each point's
+    own copy of its list gives."""
+    points, (ptr, idx, centre, radius) = tube
+    bones = two_bones()
+    rng = np.random.default_rng(3)
+    group = rng.integers(0, len(points), 4000)
+    near = points[group] + 0.002 * rng.standard_normal((len(group), 3))  # points standing on their group's
+    counts = np.diff(ptr)[group]
+    own_ptr = np.concatenate([[0], np.cumsum(counts)])
+    own_idx = np.concatenate([idx[ptr[g]:ptr[g + 1]] for g in group])
+    grouped = bind_weights(near, group, ptr, idx, centre, radius, bones)
+    each = bind_weights(near, np.arange(len(near)), own_ptr, own_idx, centre, radius, bones)
+    np.testing.assert_array_equal(grouped.bone, each.bone)
+    np.testing.assert_allclose(grouped.weight, each.weight, atol=1e-6)
+
+
 def test_bad_tables_are_reported():
     points = np.zeros((3, 3))
     with pytest.raises(SliceRigError, match="point -> slice"):
-        bind_weights(points, np.array([0, 1]), np.array([0]), np.zeros((1, 3)), np.ones(1), two_bones())
+        bind_weights(points, np.zeros(2, int), np.array([0, 1]), np.array([0]), np.zeros((1, 3)), np.ones(1),
+                     two_bones())
+    with pytest.raises(SliceRigError, match="corrupt"):
+        bind_weights(points, np.array([0, 1, 2]), np.array([0, 1]), np.array([0]), np.zeros((1, 3)), np.ones(1),
+                     two_bones())
     with pytest.raises(SliceRigError, match="missing slices"):
-        bind_weights(points, np.array([0, 1, 1, 2]), np.array([0, 5]), np.zeros((1, 3)), np.ones(1), two_bones())
+        bind_weights(points, np.arange(3), np.array([0, 1, 1, 2]), np.array([0, 5]), np.zeros((1, 3)), np.ones(1),
+                     two_bones())
     b = two_bones()
     no_deform = Bones(b.names, b.head, b.tail, b.parent, b.connected, b.z_axis, b.chain, np.zeros(2, bool))
     with pytest.raises(SliceRigError, match="Deform"):
-        bind_weights(points, np.array([0, 0, 0, 0]), np.zeros(0, np.int64), np.zeros((1, 3)), np.ones(1), no_deform)
+        bind_weights(points, np.arange(3), np.array([0, 0, 0, 0]), np.zeros(0, np.int64), np.zeros((1, 3)), np.ones(1),
+                     no_deform)
 
 
 def test_binds_100k_points_in_one_piece():
@@ -162,5 +186,5 @@ def test_binds_100k_points_in_one_piece():
     nodes = np.stack([np.cos(7 * joints), np.sin(7 * joints), 10 * joints], 1)
     bones = Bones(tuple(f"b.{i:03d}" for i in range(b)), nodes[:-1], nodes[1:], np.arange(b) - 1,
                   np.arange(b) > 0, np.tile([1.0, 0, 0], (b, 1)), np.zeros(b, np.int64))
-    w = bind_weights(points, ptr, idx, centre, np.full(s, 0.1), bones)
+    w = bind_weights(points, np.arange(len(points)), ptr, idx, centre, np.full(s, 0.1), bones)
     assert np.allclose(w.weight.sum(1), 1, atol=1e-6) and w.fallback == 0
