@@ -91,7 +91,8 @@ def bind_weights(points: np.ndarray, point_group: np.ndarray, group_ptr: np.ndar
     own_radius = np.zeros(n)  # each point's mean slice radius
     group_counts = np.diff(ptr)
     # both temporaries stay under _CHUNK elements: the tally and the gathered votes
-    per_row = max(b, INFLUENCES * float(np.mean(group_counts[group])) if n else 1.0)
+    slices_per_point = float(np.mean(group_counts[group])) if n else 0.0
+    per_row = max(b, INFLUENCES * slices_per_point)
     rows_per_chunk = max(1, int(_CHUNK // per_row))
     for start in range(0, n, rows_per_chunk):
         stop = min(n, start + rows_per_chunk)

@@ -44,8 +44,8 @@ _BONE_GROUP_KEY = "slice_rig_group"  # on each bone: the vertex group we wrote f
 MADE = {"ARMATURE", "SKELETON", "SKIN", "METARIG"}
 
 # Keys of the ID-property arrays inside Object.slice_rig.
-_STORED = ("matrix", "nodes", "edges", "radius", "slice_centre", "slice_radius", "point_group", "group_ptr",
-           "group_idx")
+_TREE = ("matrix", "nodes", "edges", "radius", "slice_centre", "slice_radius")
+_STORED = _TREE + ("point_group", "group_ptr", "group_idx")
 # stored before groups existed: the slices of each point (a point is its own group)
 _PER_POINT = ("point_ptr", "point_idx")
 
@@ -218,7 +218,7 @@ class Stored:
 def has_skeleton(obj) -> bool:
     group = obj.slice_rig
     keys = set(group.keys())
-    return keys.issuperset(_STORED) or keys.issuperset(_STORED[:6] + _PER_POINT)
+    return keys.issuperset(_STORED) or keys.issuperset(_TREE + _PER_POINT)
 
 
 def store_skeleton(obj, skeleton) -> None:

@@ -166,7 +166,7 @@ def rig_file(path: str, out: str, animate: bool = False, external: bool = False,
             result.bones, result.points = len(arm.data.bones), len(obj.data.vertices)
             stored = blender_io.load_skeleton(obj)  # scene = R @ file, so file = scene @ R (rows)
             graph = SimpleNamespace(nodes=stored.nodes @ rotation, edges=stored.edges, radius=stored.radius)
-            del stored  # its slices' point lists (a few entries per point) stay out of the exports' peak
+            del stored  # its slice tables (one group per point, the groups' lists) stay out of the exports' peak
             write_skeleton_json(out_dir / f"{stem}.json", graph)
             # the exports before the .blend, as in the demo
             if "glb" in formats:
