@@ -39,10 +39,8 @@ THICKER = 2.0  # an end bridges to a node within 6 of its own radii plus this ma
 # the scan's points in a slab across the bridge (half as thick as the thinner node's
 # radius) surround the way within INSIDE of the thicker node's radius, in at least
 # SURROUND of the four quadrants around it (one may be a hole). Between two legs or two
-# feet the slab across the gap holds none of them. (A way tilted across two legs catches
-# stray points of their walls above and below: there the bridges' cost decides, below.)
+# feet the slab across the gap holds none of them.
 SURROUND = 3
-CHAIN_HOPS = 3  # a bridge's cost weighs its direction against its nodes' chains this many edges long
 
 
 @dataclass(frozen=True)
@@ -665,37 +663,15 @@ def _slice_axes(slice_normal: np.ndarray, node_of: np.ndarray, count: int) -> np
     return np.linalg.eigh(outer)[1][:, :, -1]
 
 
-def _chain_directions(pos: np.ndarray, axis: np.ndarray, edges: np.ndarray, nodes: np.ndarray) -> np.ndarray:
-    """The direction of each of `nodes`' chains: the principal direction of the nodes up to
-    CHAIN_HOPS edges away (a slice's normal leans where a leg meets the torso; the chain
-    there still runs down the leg), or the node's axis where fewer than three are."""
-    adj = _adjacency(len(pos), edges)
-    out = axis[nodes].copy()
-    for k, n in enumerate(nodes):
-        seen, ring = {int(n)}, {int(n)}
-        for _ in range(CHAIN_HOPS):
-            ring = {m for r in ring for m in adj[r]} - seen
-            seen |= ring
-        if len(seen) >= 3:
-            q = pos[list(seen)]
-            out[k] = np.linalg.svd(q - q.mean(axis=0), full_matrices=False)[2][0]
-    return out
-
-
-def _bridge_cost(pos: np.ndarray, axis: np.ndarray, edges: np.ndarray, pairs: np.ndarray) -> np.ndarray:
-    """Length of each bridge over how well it runs along the chain of one of its nodes
-    (`edges`: the tree so far): a part continuing across a gap is cheap, two parts side
-    by side (two legs, two feet) are dear, so a gap is bridged along its own tube when
-    it can be."""
-    if not len(pairs):
-        return np.zeros(0)
-    ends, at = np.unique(pairs, return_inverse=True)
-    chain = _chain_directions(pos, axis, edges, ends)[at.reshape(pairs.shape)]
+def _bridge_cost(pos: np.ndarray, axis: np.ndarray, pairs: np.ndarray) -> np.ndarray:
+    """Length of each bridge over how well it runs along the axis of one of its nodes: a
+    part continuing across a gap is cheap, two parts side by side (two legs, two feet)
+    are dear, so a gap is bridged along its own tube when it can be."""
     d = pos[pairs[:, 1]] - pos[pairs[:, 0]]
     length = np.linalg.norm(d, axis=1)
     d /= np.maximum(length[:, None], 1e-12)
-    a = np.abs(np.einsum("ij,ij->i", d, chain[:, 0]))
-    b = np.abs(np.einsum("ij,ij->i", d, chain[:, 1]))
+    a = np.abs(np.einsum("ij,ij->i", d, axis[pairs[:, 0]]))
+    b = np.abs(np.einsum("ij,ij->i", d, axis[pairs[:, 1]]))
     return length / np.maximum(np.maximum(a, b), 0.05)
 
 
@@ -723,7 +699,7 @@ def build_tree(slice_centre: np.ndarray, slice_normal: np.ndarray, slice_radius:
     near = near[part[near[:, 0]] != part[near[:, 1]]]  # a pair within one part would close a loop
     near = near[_through_scan(pos, rad, near, cgrid)]
     both = np.vstack([mst, near])
-    cost = np.concatenate([np.zeros(len(mst)), _bridge_cost(pos, axis, mst, near)])
+    cost = np.concatenate([np.zeros(len(mst)), _bridge_cost(pos, axis, near)])
     mst = minimum_spanning_forest(pos, both, keep_first=len(mst), weight=cost)
     check()
     far = _long_bridges(pos, rad, axis, mst, cgrid)

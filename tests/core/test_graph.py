@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from slice_rig.core.graph import (TRIM, TRIM_MIN, _bridge_cost, _join_axis, _long_bridges, _straight_axis,
-                                  _through_scan, _unreliable_end)
+from slice_rig.core.graph import (TRIM, TRIM_MIN, _join_axis, _long_bridges, _straight_axis, _through_scan,
+                                  _unreliable_end)
 from slice_rig.core.neighbours import Grid
 
 R = 0.05  # tube radius
@@ -85,32 +85,6 @@ def test_a_bridge_across_a_hole_in_one_side_of_the_tube_is_kept():
     pts = np.stack([R * np.cos(phi), R * np.sin(phi), z], axis=1)[~hole]
     pos = np.array([[0.0, 0, 0.35], [0.0, 0, 0.65]])
     assert _through_scan(pos, np.full(2, 2 * R), np.array([[0, 1]]), Grid(pts, R / 4)).all()
-
-
-def test_a_leg_joins_the_body_above_it_rather_than_the_leg_beside_it():
-    """Two upright legs 0.09 apart under a torso; the right leg's top ends 0.13 below the
-    torso's chain, and both legs' slices lean 48 degrees towards the other leg (as where
-    legs meet the torso, five million points of the benchmark quadruped). The way up to
-    the torso costs less than the shorter way across to the other leg: a bridge is
-    weighed against its nodes' chains, not their slices' normals."""
-    z = np.arange(-0.25, -0.05, 0.012)
-    left = np.stack([np.zeros_like(z), np.full_like(z, -0.045), z], axis=1)
-    right = left * [1, -1, 1]
-    torso = np.stack([np.arange(-0.1, 0.1, 0.02), np.zeros(10), np.full(10, 0.07)], axis=1)
-    pos = np.vstack([left, right, torso])
-    n = len(z)
-    edges = np.array([(i, i + 1) for i in range(n - 1)] + [(n + i, n + i + 1) for i in range(n - 1)]
-                     + [(2 * n + i, 2 * n + i + 1) for i in range(9)], np.int64)
-    axis = np.tile([0.0, 0.0, 1.0], (len(pos), 1))
-    axis[2 * n:] = [1.0, 0.0, 0.0]
-    lean = np.radians(48.0)
-    axis[:n] = [0.0, np.sin(lean), np.cos(lean)]  # the slices lean towards the other leg
-    axis[n:2 * n] = [0.0, -np.sin(lean), np.cos(lean)]
-    top = 2 * n - 1
-    across = [top, n - 3]  # to the left leg, 0.09 away
-    up = [top, 2 * n + 5]  # to the torso above, 0.13 away
-    cost = _bridge_cost(pos, axis, edges, np.array([across, up]))
-    assert cost[1] < cost[0]
 
 
 def test_a_leg_leaves_the_hip_on_a_quarter_circle():
