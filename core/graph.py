@@ -656,6 +656,21 @@ def _through_scan(pos: np.ndarray, rad: np.ndarray, pairs: np.ndarray, grid: Gri
     return np.bincount(bridge, weights=~inside, minlength=len(pairs)) == 0
 
 
+def _from_an_end(pos: np.ndarray, rad: np.ndarray, edges: np.ndarray, pairs: np.ndarray, prune: float) -> np.ndarray:
+    """Which bridges `pairs` leave from where a part stops: the end of a chain of `edges`
+    (the tree so far) once its twigs are pruned (`prune`, as the final tree's are), or a
+    node no edge reached. A gap is crossed from a part's end; two nodes inside their
+    chains, or a twig's tip, belong to parts side by side (two legs halfway down, where
+    oblique slices lean towards the other leg and the way between them catches both legs'
+    walls)."""
+    if not len(pairs):
+        return np.zeros(0, bool)
+    adj = _adjacency(len(pos), edges)
+    prune_twigs(pos, rad, adj, prune)
+    end = np.array([len(s) == 1 for s in adj]) | (np.bincount(edges.ravel(), minlength=len(pos)) == 0)
+    return end[pairs].any(axis=1)
+
+
 def _slice_axes(slice_normal: np.ndarray, node_of: np.ndarray, count: int) -> np.ndarray:
     """Each node's axis: the principal direction of its slices' (unsigned) plane normals."""
     outer = np.zeros((count, 3, 3))
@@ -691,12 +706,13 @@ def build_tree(slice_centre: np.ndarray, slice_normal: np.ndarray, slice_radius:
     check()
     # a part whose slices never overlap its neighbour's (the root of a thin tail, where
     # no seed closed; a hole in the scan) would be a tree of its own: bridge the gap where
-    # it is short, or where a chain's end points at the part beyond, and the way there
-    # runs through the scan (never across the air between two legs or two feet)
+    # it is short, or where a chain's end points at the part beyond, from where a part
+    # stops and through the scan (never across the air between two legs or two feet)
     cgrid = Grid(points, max(float(spacing[0]) * 2.0, 1e-12))
     near = np.vstack([_near_pairs(pos, rad, axis), _end_bridges(pos, rad, axis, mst)])
     part = component_labels(len(pos), mst[:, 0], mst[:, 1])
     near = near[part[near[:, 0]] != part[near[:, 1]]]  # a pair within one part would close a loop
+    near = near[_from_an_end(pos, rad, mst, near, prune)]
     near = near[_through_scan(pos, rad, near, cgrid)]
     both = np.vstack([mst, near])
     cost = np.concatenate([np.zeros(len(mst)), _bridge_cost(pos, axis, near)])

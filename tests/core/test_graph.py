@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from slice_rig.core.graph import (TRIM, TRIM_MIN, _join_axis, _long_bridges, _straight_axis, _through_scan,
-                                  _unreliable_end)
+from slice_rig.core.graph import (TRIM, TRIM_MIN, _from_an_end, _join_axis, _long_bridges, _straight_axis,
+                                  _through_scan, _unreliable_end)
 from slice_rig.core.neighbours import Grid
 
 R = 0.05  # tube radius
@@ -85,6 +85,21 @@ def test_a_bridge_across_a_hole_in_one_side_of_the_tube_is_kept():
     pts = np.stack([R * np.cos(phi), R * np.sin(phi), z], axis=1)[~hole]
     pos = np.array([[0.0, 0, 0.35], [0.0, 0, 0.65]])
     assert _through_scan(pos, np.full(2, 2 * R), np.array([[0, 1]]), Grid(pts, R / 4)).all()
+
+
+def test_a_gap_is_crossed_from_where_a_part_stops_never_between_the_middles_of_two_parts():
+    """Two chains, each a part of its own: a bridge from either's end may continue it; one
+    between two nodes inside both chains, or from the tip of a twig (pruned later as the
+    final tree's twigs are), would join two legs side by side."""
+    pos, rad, axis, edges, n_a = _two_chains()
+    twig = len(pos)  # a short twig off the first chain's fourth node, pointing at the other
+    pos = np.vstack([pos, pos[3] + [R / 2, 0.0, 0.0], [[0.3, 0.3, 0.3]]])
+    rad = np.append(rad, [R, R])
+    edges = np.vstack([edges, [[3, twig]]])
+    pairs = np.array([[3, n_a + 3], [n_a - 1, n_a + 3], [n_a - 1, n_a], [0, twig - 1], [twig, n_a + 3],
+                      [twig + 1, 3]])  # the last: a node no edge reached (a part of one node)
+    np.testing.assert_array_equal(_from_an_end(pos, rad, edges, pairs, 1.6), [False, True, True, True, False, True])
+    assert _from_an_end(pos, rad, edges, np.zeros((0, 2), np.int64), 1.6).shape == (0,)
 
 
 def test_a_leg_leaves_the_hip_on_a_quarter_circle():
