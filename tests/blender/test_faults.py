@@ -142,9 +142,15 @@ def _rig(*args, timeout=240) -> subprocess.CompletedProcess:
                           text=True, timeout=timeout, env=dict(os.environ))
 
 
+def _in_the_foreground() -> None:
+    """Ctrl-C reaches the batch as in a terminal: a shell starts a command it runs in the
+    background (`tools/test.sh &`, a CI step) with SIGINT ignored, and children inherit that."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _start(*args) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "slice_rig", "rig", *map(str, args)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=dict(os.environ))
+                            stderr=subprocess.PIPE, text=True, env=dict(os.environ), preexec_fn=_in_the_foreground)
 
 
 def _children(pid: int) -> list[int]:
