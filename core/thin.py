@@ -10,7 +10,11 @@ distance from where the slice skeleton ends (or from one end of a part it never 
 is cut into bands BAND spacings wide; each connected piece of a band is a node at its
 points' centroid (the middle of the part there, for a ring of surface points and for a
 line of them alike), and pieces of consecutive bands that touch are joined. A fork shows
-as a band that falls into two pieces.
+as a band that falls into two pieces. A cable (a part whose pieces are nearly all within
+CABLE spacings: a neuron's cable, a twig, no ring at this sampling) is cut again into
+bands CABLE_BAND wide, as thin as the sampling, so that a short end twig forks off
+before the band it leaves from closes over it; a leaf or a wing keeps the slab-thick
+bands (one spacing would break its strips into a scribble of forks).
 
 Only points on no slice's ring and farther from the slice skeleton than COVERED of its
 local radius (plus COVERED_SPACINGS spacings) are followed; a run shorter than MIN_BANDS
@@ -37,6 +41,8 @@ MIN_POINTS = 12  # a run of uncovered points smaller than this is no part
 MIN_BANDS = 3  # ... and so is one shorter than this many bands
 LONG = 3.0  # ... or than this many times its widest piece's radius
 TWIG = 2.0  # a twig shorter than this many (fork radius + band) is scatter, pruned
+CABLE = 2.5  # a part whose pieces are (nine in ten) at most this many spacings in radius is a cable ...
+CABLE_BAND = 1.0  # ... cut into bands this many spacings wide
 _BATCH = 10_000  # points per neighbour query between cancel polls
 
 
@@ -168,20 +174,18 @@ def follow_thin(points: np.ndarray, spacing: float, far: np.ndarray, nodes: np.n
     dist = _geodesic(len(ids), u, v, w, np.flatnonzero(roots))
     check()
     dist[~np.isfinite(dist)] = 0.0  # every part has a root; kept safe all the same
-    band = np.floor(dist / (BAND * spacing)).astype(np.int64)
-    # pieces: connected within one band
-    same = band[u] == band[v]
-    _, piece = np.unique(component_labels(len(ids), u[same], v[same]), return_inverse=True)
-    piece = piece.ravel()
-    check()
-    n_pieces = int(piece.max()) + 1
-    count = np.bincount(piece, minlength=n_pieces)
     at = points[ids]
-    centre = np.zeros((n_pieces, 3))
-    np.add.at(centre, piece, at)
-    centre /= count[:, None]
-    rad = np.bincount(piece, weights=np.linalg.norm(at - centre[piece], axis=1), minlength=n_pieces) / count
-    rad = np.maximum(rad, 0.5 * spacing)
+    width_of = np.full(len(ids), BAND * spacing)  # each point's band width, by its part
+    band, piece, count, centre, rad = _bands(at, dist, width_of, u, v, spacing)
+    # a cable (nine in ten of its pieces within CABLE spacings of their centre: a line of
+    # points or a tube too narrow for a ring, not a strip across a sheet) is cut again into
+    # bands as thin as the sampling: its end twigs fork off within a wider band
+    cable = _cables(rad, piece, part, spacing)
+    if cable.any():
+        width_of = np.where(cable[part], CABLE_BAND * spacing, width_of)
+        band, piece, count, centre, rad = _bands(at, dist, width_of, u, v, spacing)
+    n_pieces = len(count)
+    check()
     # a part must be longer than it is wide, and hold MIN_POINTS
     piece_part = np.zeros(n_pieces, np.int64)
     piece_part[piece] = part
@@ -196,7 +200,9 @@ def follow_thin(points: np.ndarray, spacing: float, far: np.ndarray, nodes: np.n
     pairs = np.unique(np.stack([piece[u[step]], piece[v[step]]], axis=1), axis=0)
     pairs = minimum_spanning_forest(centre, pairs) if len(pairs) else pairs.reshape(-1, 2)
     check()
-    pairs = _prune(centre, rad + BAND * spacing, pairs)
+    piece_width = np.zeros(n_pieces)
+    piece_width[piece] = width_of
+    pairs = _prune(centre, rad + piece_width, pairs)
     check()
     centre = _smooth(centre, pairs)
     # the first band of a part that grew from the slice skeleton joins its nearest node
@@ -210,6 +216,7 @@ def follow_thin(points: np.ndarray, spacing: float, far: np.ndarray, nodes: np.n
     attach = attach[used[attach[:, 0]]]
     if not used.any():
         return empty
+    pairs, attach = _rejoin(centre, pairs, attach, used, piece_part, np.unique(part[border]), nodes, spacing)
     normal = node_axes(centre, pairs)
     new = np.cumsum(used) - 1
     members = ids[np.argsort(piece, kind="stable")]
@@ -219,6 +226,67 @@ def follow_thin(points: np.ndarray, spacing: float, far: np.ndarray, nodes: np.n
     return ThinParts(centre[keep_p], rad[keep_p], normal[keep_p], new[pairs].reshape(-1, 2),
                      np.stack([new[attach[:, 0]], attach[:, 1]], axis=1).reshape(-1, 2),
                      np.concatenate([[0], np.cumsum(m_counts)]), m_idx.astype(np.int64))
+
+
+def _rejoin(centre: np.ndarray, pairs: np.ndarray, attach: np.ndarray, used: np.ndarray, piece_part: np.ndarray,
+            rooted: np.ndarray, nodes: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
+    """A run of pieces cut off from where its part grew from the slice skeleton (the band
+    links broke between two thin bands, or its root piece was pruned) joins at its piece
+    nearest to the skeleton grown so far (a joined piece or a slice-skeleton node): one
+    part of the scan stays one tree. A part that never touched the skeleton (not in
+    `rooted`, an island) stays apart."""
+    comp = component_labels(len(centre), pairs[:, 0], pairs[:, 1])
+    joined = used & np.isin(comp, comp[attach[:, 0]])
+    orphan = np.flatnonzero(used & ~joined & np.isin(piece_part, rooted))
+    if not len(orphan):
+        return pairs, attach
+    to_piece = np.flatnonzero(joined)
+    targets = np.vstack([centre[to_piece], nodes])
+    if not len(targets):
+        return pairs, attach
+    near, dist = Grid(targets, 2.0 * spacing).knn(centre[orphan], 1)
+    near, dist = near[:, 0], dist[:, 0]
+    # per run, its one piece nearest to a target
+    order = np.lexsort((dist, comp[orphan]))
+    first = order[np.r_[True, comp[orphan][order[1:]] != comp[orphan][order[:-1]]]]
+    a, b = orphan[first], near[first]
+    onto_piece = b < len(to_piece)
+    pairs = np.vstack([pairs, np.stack([a[onto_piece], to_piece[b[onto_piece]]], axis=1)])
+    attach = np.vstack([attach, np.stack([a[~onto_piece], b[~onto_piece] - len(to_piece)], axis=1)])
+    return pairs.astype(np.int64), attach.astype(np.int64)
+
+
+def _cables(rad: np.ndarray, piece: np.ndarray, part: np.ndarray, spacing: float) -> np.ndarray:
+    """Which parts (by part label) are cables: nine in ten of their pieces (radii `rad`,
+    `piece` and `part` of every point) are at most CABLE spacings in radius. A tube that
+    narrow holds fewer than some 16 points round, no ring the planes resolve; a leaf's,
+    a wing's or a fold's bands are strips many spacings long."""
+    piece_part = np.zeros(len(rad), np.int64)
+    piece_part[piece] = part
+    order = np.lexsort((rad, piece_part))
+    per = np.bincount(piece_part, minlength=len(part))
+    start = np.concatenate([[0], np.cumsum(per)[:-1]])
+    has = per > 0
+    p90 = np.zeros(len(part))
+    p90[has] = rad[order[start[has] + np.floor(0.9 * (per[has] - 1)).astype(np.int64)]]
+    return has & (p90 <= CABLE * spacing)
+
+
+def _bands(at: np.ndarray, dist: np.ndarray, width: np.ndarray, u: np.ndarray, v: np.ndarray, spacing: float):
+    """The geodesic distance `dist` cut into bands `width` wide (per point), and the
+    pieces: connected within one band (edges u-v): band, piece of every point, and each
+    piece's point count, centroid and mean radius (at least half a spacing)."""
+    band = np.floor(dist / width).astype(np.int64)
+    same = band[u] == band[v]
+    _, piece = np.unique(component_labels(len(at), u[same], v[same]), return_inverse=True)
+    piece = piece.ravel()
+    n_pieces = int(piece.max()) + 1
+    count = np.bincount(piece, minlength=n_pieces)
+    centre = np.zeros((n_pieces, 3))
+    np.add.at(centre, piece, at)
+    centre /= count[:, None]
+    rad = np.bincount(piece, weights=np.linalg.norm(at - centre[piece], axis=1), minlength=n_pieces) / count
+    return band, piece, count, centre, np.maximum(rad, 0.5 * spacing)
 
 
 def _prune(centre: np.ndarray, reach: np.ndarray, pairs: np.ndarray) -> np.ndarray:

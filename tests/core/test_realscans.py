@@ -158,6 +158,65 @@ def test_parts_thinner_than_the_sampling_are_followed_along_their_points():
     assert sk.meta["coverage"] > 0.9
 
 
+def test_the_short_end_twigs_of_a_cable_are_kept():
+    """A cable of points (a neuron's, a lidar twig's: one point across) with four side
+    twigs 6.5 spacings long: each twig's tip is reached. In bands as thick as a slab
+    (1.5 spacings) a twig this short stays inside the band it leaves from for most of its
+    length and is pruned as scatter: 16 of these 20 tips were reached, 19 now."""
+    spacing, length = 0.004, 0.026
+    reached = 0
+    for seed in range(5):
+        rng = np.random.default_rng(seed)
+
+        def line(a, b):
+            a, b = np.asarray(a, float), np.asarray(b, float)
+            t = np.arange(0.0, 1.0, spacing / np.linalg.norm(b - a))
+            return a + t[:, None] * (b - a) + rng.normal(scale=0.001, size=(len(t), 3))
+
+        tips = [(length * np.cos(k * np.pi / 2), length * np.sin(k * np.pi / 2), z)
+                for k, z in enumerate(np.linspace(0.2, 0.8, 4))]
+        points = np.vstack([line((0, 0, 0), (0, 0, 1))] + [line((0, 0, tip[2]), tip) for tip in tips])
+        sk = extract_skeleton(points)
+        assert _parts(len(sk.nodes), sk.edges) == 1
+        reached += sum(np.min(np.linalg.norm(sk.nodes - tip, axis=1)) < 2.5 * spacing for tip in tips)
+    assert reached >= 18, f"{reached} of 20 twig tips reached"
+
+
+def test_only_a_part_of_narrow_pieces_is_a_cable():
+    """Nine in ten of a part's band pieces within CABLE spacings of their centre make it a
+    cable; a leaf's strips (a tenth or more of its pieces wider) do not."""
+    from slice_rig.core.thin import CABLE, _cables
+
+    spacing = 0.01
+    # part 0: 20 narrow pieces; part 1: 17 narrow and 3 strips; part 2: 10 narrow, 1 wide
+    rad = np.r_[np.full(20, 1.0), np.full(17, 1.0), np.full(3, 8.0), np.full(10, 1.0), 8.0] * spacing
+    part_of_piece = np.r_[np.zeros(20), np.ones(20), np.full(11, 2)].astype(np.int64)
+    piece = np.repeat(np.arange(len(rad)), 3)  # three points a piece
+    cable = _cables(rad, piece, part_of_piece[piece], spacing)
+    assert list(cable[:3]) == [True, False, True]
+    # the rule is the radius, not the count: the same part with its strips at CABLE is one
+    rad[37:40] = CABLE * spacing
+    assert _cables(rad, piece, part_of_piece[piece], spacing)[1]
+
+
+def test_a_run_cut_off_from_its_root_joins_its_part_again():
+    """Pieces 0-1-2 grew from the skeleton (0 is joined to node 0); the band links broke
+    between 2 and 3, so 3-4 is a run of its own: it joins at its piece nearest to the
+    skeleton grown so far (3 to 2), not left as a second tree. A part that never touched
+    the skeleton (5-6, an island) stays apart."""
+    from slice_rig.core.thin import _rejoin
+
+    centre = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [3.2, 0, 0], [4, 0, 0], [9, 9, 0], [10, 9, 0]], float)
+    pairs = np.array([[0, 1], [1, 2], [3, 4], [5, 6]])
+    attach = np.array([[0, 0]])
+    part = np.array([0, 0, 0, 0, 0, 1, 1])
+    nodes = np.array([[-1.0, 0, 0]])
+    pairs, attach = _rejoin(centre, pairs, attach, np.ones(7, bool), part, np.array([0]), nodes, 0.1)
+    assert [2, 3] in pairs.tolist() or [3, 2] in pairs.tolist()
+    assert attach.tolist() == [[0, 0]]
+    assert _parts(7, pairs) == 2  # the island 5-6 is its own
+
+
 def test_geodesic_distance_follows_the_graph():
     # a path 0-1-2-3 and a shortcut 0-3 that is longer than the path
     u, v, w = np.array([0, 1, 2, 0]), np.array([1, 2, 3, 3]), np.array([1.0, 1.0, 1.0, 5.0])
