@@ -77,6 +77,13 @@ def _geodesic(n: int, u: np.ndarray, v: np.ndarray, w: np.ndarray, source: np.nd
     return dist
 
 
+def _least_per_group(group: np.ndarray, value: np.ndarray) -> np.ndarray:
+    """For each group (in sorted order), the index of its smallest `value` (the first such
+    on ties). `group` must not be empty."""
+    order = np.lexsort((value, group))
+    return order[np.r_[True, group[order[1:]] != group[order[:-1]]]]
+
+
 def _graph(points: np.ndarray, spacing: float, check=lambda: None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Symmetric edges (u, v, length): each point to its NEIGHBOURS nearest (no length
     bound: a sparse or noisy stretch stays linked to its part), and a clump whose nearest
@@ -105,8 +112,7 @@ def _graph(points: np.ndarray, spacing: float, check=lambda: None) -> tuple[np.n
             break
         d = np.linalg.norm(points[near] - points[rows], axis=1)
         # per clump, its one shortest link out
-        best = np.lexsort((d, lab[rows]))
-        first = best[np.r_[True, lab[rows][best[1:]] != lab[rows][best[:-1]]]]
+        first = _least_per_group(lab[rows], d)
         u, v, w = np.append(u, rows[first]), np.append(v, near[first]), np.append(w, d[first])
     return np.concatenate([u, v]), np.concatenate([v, u]), np.concatenate([w, w])
 
@@ -167,8 +173,7 @@ def follow_thin(points: np.ndarray, spacing: float, far: np.ndarray, nodes: np.n
         first = np.unique(part, return_index=True)[1]
         d0 = _geodesic(len(ids), u, v, w, first[np.isin(part[first], loose)])
         d0[~np.isin(part, loose) | ~np.isfinite(d0)] = -1.0
-        order = np.lexsort((-d0, part))
-        firsts = order[np.r_[True, part[order[1:]] != part[order[:-1]]]]
+        firsts = _least_per_group(part, -d0)
         roots[firsts[np.isin(part[firsts], loose)]] = True
         check()
     dist = _geodesic(len(ids), u, v, w, np.flatnonzero(roots))
@@ -247,8 +252,7 @@ def _rejoin(centre: np.ndarray, pairs: np.ndarray, attach: np.ndarray, used: np.
     near, dist = Grid(targets, 2.0 * spacing).knn(centre[orphan], 1)
     near, dist = near[:, 0], dist[:, 0]
     # per run, its one piece nearest to a target
-    order = np.lexsort((dist, comp[orphan]))
-    first = order[np.r_[True, comp[orphan][order[1:]] != comp[orphan][order[:-1]]]]
+    first = _least_per_group(comp[orphan], dist)
     a, b = orphan[first], near[first]
     onto_piece = b < len(to_piece)
     pairs = np.vstack([pairs, np.stack([a[onto_piece], to_piece[b[onto_piece]]], axis=1)])
