@@ -14,7 +14,11 @@ as a band that falls into two pieces. A cable (a part whose pieces are nearly al
 CABLE spacings: a neuron's cable, a twig, no ring at this sampling) is cut again into
 bands CABLE_BAND wide, as thin as the sampling, so that a short end twig forks off
 before the band it leaves from closes over it; a leaf or a wing keeps the slab-thick
-bands (one spacing would break its strips into a scribble of forks).
+bands (one spacing would break its strips into a scribble of forks). A cable's piece
+should be a ring across it; where the front reached the cable from the side (a neighbour
+link from a denser part beside it, a bundle of neuron cables) a band runs along the
+cable instead, a strip whose centroid sits beside the cable: such strips are cut into
+lengths of one band (STRIP).
 
 Only points on no slice's ring and farther from the slice skeleton than COVERED of its
 local radius (plus COVERED_SPACINGS spacings) are followed; a run shorter than MIN_BANDS
@@ -43,6 +47,7 @@ LONG = 3.0  # ... or than this many times its widest piece's radius
 TWIG = 2.0  # a twig shorter than this many (fork radius + band) is scatter, pruned
 CABLE = 2.5  # a part whose pieces are (nine in ten) at most this many spacings in radius is a cable ...
 CABLE_BAND = 1.0  # ... cut into bands this many spacings wide
+STRIP = 2.0  # a cable piece spread along one axis this many times more than across is a strip along it
 _BATCH = 10_000  # points per neighbour query between cancel polls
 
 
@@ -189,19 +194,23 @@ def follow_thin(points: np.ndarray, spacing: float, far: np.ndarray, nodes: np.n
     if cable.any():
         width_of = np.where(cable[part], CABLE_BAND * spacing, width_of)
         band, piece, count, centre, rad = _bands(at, dist, width_of, u, v, spacing)
-    n_pieces = len(count)
-    check()
-    # a part must be longer than it is wide, and hold MIN_POINTS
-    piece_part = np.zeros(n_pieces, np.int64)
-    piece_part[piece] = part
+    # a part must be longer than it is wide (its widest band piece), and hold MIN_POINTS
+    width = np.zeros(len(ids))
+    np.maximum.at(width, part, rad[piece])
     length = np.zeros(len(ids))
     np.maximum.at(length, part, dist)
-    width = np.zeros(len(ids))
-    np.maximum.at(width, piece_part, rad)
+    if cable.any():
+        # where the front reached a cable from the side, a band runs along it: cut
+        piece, count, centre, rad = _split_strips(at, piece, cable[part], spacing)
+    n_pieces = len(count)
+    check()
+    piece_part = np.zeros(n_pieces, np.int64)
+    piece_part[piece] = part
     size = np.bincount(part, minlength=len(ids))
     good = ((size >= MIN_POINTS) & (length >= np.maximum(MIN_BANDS * BAND * spacing, LONG * width)))[piece_part]
     # pieces of successive bands that touch are joined; the tree of that graph by length
-    step = (band[v] > band[u]) & good[piece[u]] & good[piece[v]]  # a link across a gap may skip a band
+    # (a link across a gap may skip a band; the cut lengths of one strip touch within it)
+    step = ((band[v] > band[u]) | ((band[v] == band[u]) & (piece[u] < piece[v]))) & good[piece[u]] & good[piece[v]]
     pairs = np.unique(np.stack([piece[u[step]], piece[v[step]]], axis=1), axis=0)
     pairs = minimum_spanning_forest(centre, pairs) if len(pairs) else pairs.reshape(-1, 2)
     check()
@@ -284,13 +293,45 @@ def _bands(at: np.ndarray, dist: np.ndarray, width: np.ndarray, u: np.ndarray, v
     same = band[u] == band[v]
     _, piece = np.unique(component_labels(len(at), u[same], v[same]), return_inverse=True)
     piece = piece.ravel()
+    return (band, piece, *_pieces(at, piece, spacing))
+
+
+def _pieces(at: np.ndarray, piece: np.ndarray, spacing: float):
+    """Each piece's point count, centroid and mean radius (at least half a spacing)."""
     n_pieces = int(piece.max()) + 1
     count = np.bincount(piece, minlength=n_pieces)
     centre = np.zeros((n_pieces, 3))
     np.add.at(centre, piece, at)
     centre /= count[:, None]
     rad = np.bincount(piece, weights=np.linalg.norm(at - centre[piece], axis=1), minlength=n_pieces) / count
-    return band, piece, count, centre, np.maximum(rad, 0.5 * spacing)
+    return count, centre, np.maximum(rad, 0.5 * spacing)
+
+
+def _split_strips(at: np.ndarray, piece: np.ndarray, in_cable: np.ndarray, spacing: float):
+    """Cable pieces (`in_cable`, per point) that are strips along their cable, cut into
+    lengths of one cable band. A piece of a cable should be a ring across it; where the
+    geodesic front reached the cable from the side (over a neighbour link from a denser
+    part beside it, a bundle of neuron cables), one band runs along the cable instead,
+    and its centroid sits beside the cable's middle. Such a piece is elongated (its
+    points spread STRIP times more along one axis than across it) and longer than a
+    band: cut along that axis, each length lies on the cable. Returns the new piece of
+    every point and each piece's count, centroid and radius."""
+    count, centre, _ = _pieces(at, piece, spacing)
+    rel = at - centre[piece]
+    cov = np.zeros((len(count), 3, 3))
+    np.add.at(cov, piece, rel[:, :, None] * rel[:, None, :])
+    spread, axes = np.linalg.eigh(cov)
+    t = np.einsum("ij,ij->i", rel, axes[piece, :, 2])
+    lo = np.full(len(count), np.inf)
+    np.minimum.at(lo, piece, t)
+    hi = np.full(len(count), -np.inf)
+    np.maximum.at(hi, piece, t)
+    length = CABLE_BAND * spacing
+    strip = (spread[:, 2] > STRIP**2 * spread[:, 1]) & (hi - lo > length)
+    cut = np.where(in_cable & strip[piece], np.floor((t - lo[piece]) / length), 0).astype(np.int64)
+    _, piece = np.unique(piece * (int(cut.max()) + 1) + cut, return_inverse=True)
+    piece = piece.ravel()
+    return (piece, *_pieces(at, piece, spacing))
 
 
 def _prune(centre: np.ndarray, reach: np.ndarray, pairs: np.ndarray) -> np.ndarray:
