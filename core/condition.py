@@ -56,7 +56,8 @@ def condition(points: np.ndarray, faces: np.ndarray | None, rng: np.random.Gener
     lo, hi = points.min(axis=0), points.max(axis=0)
     offset = 0.5 * (lo + hi)
     extent = hi - lo
-    scale = float(np.linalg.norm(extent))
+    with np.errstate(over="ignore", under="ignore"):  # handled just below
+        scale = float(np.linalg.norm(extent))
     widest = float(extent.max())
     if (scale == 0.0 or not np.isfinite(scale)) and widest > 0.0:
         # the extents squared under- or overflow (a scan in units of 1e-300 or 1e300)
