@@ -201,7 +201,7 @@ def follow_thin(points: np.ndarray, spacing: float, far: np.ndarray, nodes: np.n
     np.maximum.at(length, part, dist)
     if cable.any():
         # where the front reached a cable from the side, a band runs along it: cut
-        piece, count, centre, rad = _split_strips(at, piece, cable[part], spacing)
+        piece, count, centre, rad = _split_strips(at, piece, centre, cable[part], spacing)
     n_pieces = len(count)
     check()
     piece_part = np.zeros(n_pieces, np.int64)
@@ -307,24 +307,25 @@ def _pieces(at: np.ndarray, piece: np.ndarray, spacing: float):
     return count, centre, np.maximum(rad, 0.5 * spacing)
 
 
-def _split_strips(at: np.ndarray, piece: np.ndarray, in_cable: np.ndarray, spacing: float):
+def _split_strips(at: np.ndarray, piece: np.ndarray, centre: np.ndarray, in_cable: np.ndarray, spacing: float):
     """Cable pieces (`in_cable`, per point) that are strips along their cable, cut into
     lengths of one cable band. A piece of a cable should be a ring across it; where the
     geodesic front reached the cable from the side (over a neighbour link from a denser
     part beside it, a bundle of neuron cables), one band runs along the cable instead,
     and its centroid sits beside the cable's middle. Such a piece is elongated (its
     points spread STRIP times more along one axis than across it) and longer than a
-    band: cut along that axis, each length lies on the cable. Returns the new piece of
-    every point and each piece's count, centroid and radius."""
-    count, centre, _ = _pieces(at, piece, spacing)
+    band: cut along that axis, each length lies on the cable. `centre`: the pieces'
+    centroids. Returns the new piece of every point and each piece's count, centroid and
+    radius."""
+    n = len(centre)
     rel = at - centre[piece]
-    cov = np.zeros((len(count), 3, 3))
+    cov = np.zeros((n, 3, 3))
     np.add.at(cov, piece, rel[:, :, None] * rel[:, None, :])
     spread, axes = np.linalg.eigh(cov)
     t = np.einsum("ij,ij->i", rel, axes[piece, :, 2])
-    lo = np.full(len(count), np.inf)
+    lo = np.full(n, np.inf)
     np.minimum.at(lo, piece, t)
-    hi = np.full(len(count), -np.inf)
+    hi = np.full(n, -np.inf)
     np.maximum.at(hi, piece, t)
     length = CABLE_BAND * spacing
     strip = (spread[:, 2] > STRIP**2 * spread[:, 1]) & (hi - lo > length)

@@ -217,6 +217,33 @@ def test_a_run_cut_off_from_its_root_joins_its_part_again():
     assert _parts(7, pairs) == 2  # the island 5-6 is its own
 
 
+def test_a_strip_along_a_cable_is_cut_into_band_long_pieces():
+    """Where the geodesic front reaches a cable from the side (a link from a denser part
+    beside it), one band runs along the cable: a strip, whose centroid sits beside the
+    cable's middle for its length. Cut into pieces one band long, each lies on the cable.
+    A ring across a cable and a leaf's strip (no cable) stay whole."""
+    from slice_rig.core.thin import CABLE_BAND, _pieces, _split_strips
+
+    spacing = 0.01
+    rng = np.random.default_rng(0)
+    strip = np.c_[np.linspace(0.0, 10 * spacing, 40), rng.normal(scale=0.2 * spacing, size=(40, 2))]
+    angle = np.linspace(0.0, 2 * np.pi, 20, endpoint=False)
+    ring = np.c_[np.zeros(20), 2 * spacing * np.cos(angle), 2 * spacing * np.sin(angle)] + [0.5, 0, 0]
+    leaf = strip + [0, 0.5, 0]
+    at = np.vstack([strip, ring, leaf])
+    piece = np.repeat([0, 1, 2], [40, 20, 40])
+    in_cable = np.repeat([True, True, False], [40, 20, 40])
+    new, count, centre, rad = _split_strips(at, piece, _pieces(at, piece, spacing)[1], in_cable, spacing)
+    strip_pieces = np.unique(new[:40])
+    assert len(strip_pieces) == 10
+    for p in strip_pieces:  # each a band long, on the cable's line
+        along = at[new == p, 0]
+        assert np.ptp(along) <= CABLE_BAND * spacing
+        assert np.linalg.norm(centre[p, 1:]) < 0.5 * spacing
+    assert len(np.unique(new[40:60])) == 1 and len(np.unique(new[60:])) == 1
+    assert count.sum() == len(at) and len(count) == 12
+
+
 def test_geodesic_distance_follows_the_graph():
     # a path 0-1-2-3 and a shortcut 0-3 that is longer than the path
     u, v, w = np.array([0, 1, 2, 0]), np.array([1, 2, 3, 3]), np.array([1.0, 1.0, 1.0, 5.0])
@@ -287,29 +314,3 @@ def test_real_scans_chains_are_legs_arms_spine_head_and_tail_on_the_right_side(n
         assert (tips["leg_fore.L"] - tips["leg_hind.L"]) @ np.asarray(facing, float) > 0, f"{name}: fore legs behind"
     assert "head" in b.names
 
-
-def test_a_strip_along_a_cable_is_cut_into_band_long_pieces():
-    """Where the geodesic front reaches a cable from the side (a link from a denser part
-    beside it), one band runs along the cable: a strip, whose centroid sits beside the
-    cable's middle for its length. Cut into pieces one band long, each lies on the cable.
-    A ring across a cable and a leaf's strip (no cable) stay whole."""
-    from slice_rig.core.thin import CABLE_BAND, _split_strips
-
-    spacing = 0.01
-    rng = np.random.default_rng(0)
-    strip = np.c_[np.linspace(0.0, 10 * spacing, 40), rng.normal(scale=0.2 * spacing, size=(40, 2))]
-    angle = np.linspace(0.0, 2 * np.pi, 20, endpoint=False)
-    ring = np.c_[np.zeros(20), 2 * spacing * np.cos(angle), 2 * spacing * np.sin(angle)] + [0.5, 0, 0]
-    leaf = strip + [0, 0.5, 0]
-    at = np.vstack([strip, ring, leaf])
-    piece = np.repeat([0, 1, 2], [40, 20, 40])
-    in_cable = np.repeat([True, True, False], [40, 20, 40])
-    new, count, centre, rad = _split_strips(at, piece, in_cable, spacing)
-    strip_pieces = np.unique(new[:40])
-    assert len(strip_pieces) == 10
-    for p in strip_pieces:  # each a band long, on the cable's line
-        along = at[new == p, 0]
-        assert np.ptp(along) <= CABLE_BAND * spacing
-        assert np.linalg.norm(centre[p, 1:]) < 0.5 * spacing
-    assert len(np.unique(new[40:60])) == 1 and len(np.unique(new[60:])) == 1
-    assert count.sum() == len(at) and len(count) == 12
