@@ -313,4 +313,3 @@ def test_real_scans_chains_are_legs_arms_spine_head_and_tail_on_the_right_side(n
     if "leg_fore.L" in expect:
         assert (tips["leg_fore.L"] - tips["leg_hind.L"]) @ np.asarray(facing, float) > 0, f"{name}: fore legs behind"
     assert "head" in b.names
-
