@@ -8,6 +8,12 @@ smallest slice wins, its size weighed by how much the plane tilts against the su
 (see TILT). Candidates come from a ball of radius ρ around P; a slice
 that reaches the rim of the ball is not "closed" and the caller retries it with a larger
 ball.
+
+The sweeps judge each plane by its whole slab in the ball, which is fast. Where that finds
+no ring, the slab has usually caught another part as well (a second leg beside this one,
+an arm hanging past the rim of the ball): it looks cut short, or too big, or off centre.
+Such seeds are swept again with each plane's slice reduced to its piece connected to the
+seed, the way the winning slice always is (_best_plane_exact).
 """
 
 from __future__ import annotations
@@ -35,6 +41,11 @@ SPARSE_GAP = 2.0
 # in sweep 1 too, a plane across a leg no longer loses to one leaning on the leg beside it.
 TILT = 1.0
 TOP = 4  # planes per sweep whose size is evaluated exactly
+# where the fast sweep finds no ring, SHORTLIST planes per sweep are searched again for the
+# seed's own piece of their slab, picked by their slab within NEAR of the ball's radius
+# (where the seed's own ring lies: two radii of a 2.8-radius ball)
+SHORTLIST = 8
+NEAR = 0.7
 _BUDGET = 1_500_000  # seeds x candidates x planes per batch: bounds temporary memory
 
 
@@ -128,10 +139,7 @@ def _best_plane(q: np.ndarray, qn: np.ndarray, n: np.ndarray, mask: np.ndarray, 
     inv = 1.0 / np.maximum(count, 1.0)
     centre = sums[..., 1:4] * inv[..., None]
     rms = np.sqrt(np.maximum(sums[..., 4] * inv - np.einsum("bpc,bpc->bp", centre, centre), 0.0))
-    m = planes
-    cos2 = (sums[..., 7] * m[..., 0] ** 2 + sums[..., 8] * m[..., 1] ** 2 + sums[..., 9] * m[..., 2] ** 2
-            + 2.0 * (sums[..., 10] * m[..., 0] * m[..., 1] + sums[..., 11] * m[..., 0] * m[..., 2]
-                     + sums[..., 12] * m[..., 1] * m[..., 2])) * inv
+    cos2 = _cos2(sums, planes) * inv
     enough = count >= MIN_MEMBERS
     # |cos| >= cos^2, so a mean cos^2 over GRAZING is grazing for sure
     may_cross = enough & (cos2 <= GRAZING)
@@ -186,9 +194,11 @@ def _connected_from_seed(pts: np.ndarray, mask: np.ndarray, link: float) -> np.n
 
 
 def _reach(pts: np.ndarray, mask: np.ndarray, link: float) -> np.ndarray:
-    # squared distances by the Gram identity: no (B, m, m, 3) temporary
-    sq = np.einsum("bmc,bmc->bm", pts, pts)
-    d2 = sq[:, :, None] + sq[:, None, :] - 2.0 * np.matmul(pts, pts.transpose(0, 2, 1))
+    # squared distances by the Gram identity: no (B, m, m, 3) temporary; in float32, the
+    # precision the ball's points come in (four times faster than float64 here)
+    p = pts.astype(np.float32, copy=False)
+    sq = np.einsum("bmc,bmc->bm", p, p)
+    d2 = sq[:, :, None] + sq[:, None, :] - 2.0 * np.matmul(p, p.transpose(0, 2, 1))
     adj = ((d2 < link * link) & mask[:, :, None] & mask[:, None, :]).astype(np.float32)
     reach = np.zeros(mask.shape, bool)
     reach[:, 0] = True
@@ -264,17 +274,19 @@ def optimal_cuts(
     angle_step: float,
     link: float,
     check: Callable[[], None] | None = None,
+    exact: bool = True,
 ) -> Cuts:
     """Optimal cutting planes for `seeds` among the points of `grid` within `rho`;
     `grid_normals` are their unoriented normals and `border` flags the grid points on an
-    open border of the scan."""
+    open border of the scan. `exact`: seeds the fast sweep leaves without a ring are swept
+    again on each plane's piece through the seed (_best_plane_exact)."""
     step = np.radians(angle_step)
     alphas = np.arange(0.0, np.pi - 1e-9, step)
     # tilt angles stop one step short of ±90°, where the plane would be the tangent plane
     limit = np.pi / 2 - step + 1e-9
     phis = np.arange(-np.pi / 2 + step, limit, step)
     half = thickness / 2.0
-    out: dict[str, list[np.ndarray]] = {f.name: [] for f in fields(Cuts)}
+    batches: list[Cuts] = []
 
     # seeds in order of their candidate count, so that a batch pads little
     ptr, idx = grid.radius(seeds, rho)
@@ -310,60 +322,155 @@ def optimal_cuts(
         on_border[rows, cols] = border[sub_idx]
         rim = np.einsum("bkc,bkc->bk", q, q) > (0.9 * rho) ** 2
 
-        u, v = frame(n)
         feats = _features(q, qn, rim, on_border)
-        planes1 = np.cos(alphas)[None, :, None] * u[:, None] + np.sin(alphas)[None, :, None] * v[:, None]
-        i1, clear1, small1 = _best_plane(q, qn, n.astype(np.float32), mask, feats, planes1.astype(np.float32), half)
-        best1 = planes1[np.arange(hi - lo), np.maximum(i1, 0)]
-        planes2 = np.cos(phis)[None, :, None] * best1[:, None] + np.sin(phis)[None, :, None] * n[:, None]
-        i2, clear2, small2 = _best_plane(q, qn, n.astype(np.float32), mask, feats, planes2.astype(np.float32), half)
-        m = planes2[np.arange(hi - lo), np.maximum(i2, 0)]
-
-        # the winning slice, reduced to the part connected to the seed
-        member = (np.abs(np.einsum("bkc,bc->bk", q, m.astype(np.float32))) < half) & mask
-        mwidth = int(member.sum(axis=1).max())
-        order = np.argsort(~member, axis=1, kind="stable")[:, :mwidth]  # members first, seed first
-        pts = np.take_along_axis(q, order[..., None], axis=1).astype(np.float64)
-        conn = _connected_from_seed(pts, np.take_along_axis(member, order, axis=1), link)
-        gi = np.take_along_axis(grid_idx, order, axis=1)
-        in_grid = conn & (gi >= 0)
-        out["member_idx"].append(gi[in_grid])
-        out["member_ptr"].append(in_grid.sum(axis=1))
-        w = conn.astype(np.float64)
-        e1, e2 = frame(m)
-        centre_rel = _centre(pts, w, e1, e2)
-        dist_c = np.linalg.norm(pts - centre_rel[:, None], axis=2)
-        count = conn.sum(axis=1)
-        radius = np.sum(dist_c * w, axis=1) / np.maximum(count, 1)
-        reach = np.max(np.where(conn, np.linalg.norm(pts, axis=2), 0.0), axis=1)
-        out["centre"].append(p + centre_rel)
-        out["normal"].append(m)
-        out["radius"].append(radius)
-        out["extent"].append(np.max(np.where(conn, dist_c, 0.0), axis=1))
-        out["closed"].append((reach < 0.85 * rho) & ~(small1 | small2))
-        # a ring of fewer than ~10 points (radius under 1.5 spacings) is not resolved
-        resolved = (count >= MIN_MEMBERS) & (radius >= 1.5 * link / 2.0)
-        # a cross-section through P has its centre straight inside, along P's normal line
-        inward = np.abs(np.einsum("bc,bc->b", centre_rel, n)) > ALIGNED * np.linalg.norm(centre_rel, axis=1)
-        # ... and P lies on its ring: an arc cut off by a sparse patch (no ring closes
-        # through it) has its centroid next to P
-        inward &= np.linalg.norm(centre_rel, axis=1) >= ON_RING * radius
-        # ... and the ring goes round its centre, with at most one wide gap (a hole): two
-        # parts joined by a coarse level's link (two legs) leave two
-        inward &= _second_gap(pts - centre_rel[:, None], conn, e1, e2) <= np.maximum(
-            np.radians(SECOND_GAP), SPARSE_GAP * 2.0 * np.pi / np.maximum(count, 1))
-        # ... and it is round enough: a ring's points all lie about one radius out (an
-        # oval's from half to one and a half); a slab along the surface (two strips, the
-        # centre between them) has points near its centre and far beyond
-        near_c, far_c = _spread(dist_c, conn)
-        inward &= (near_c >= ROUND[0] * radius) & (far_c <= ROUND[1] * radius)
-        out["valid"].append(resolved & inward & clear1 & clear2)
-        out["shaped"].append(inward & clear1 & clear2)
-        out["resolved"].append(radius >= 1.5 * link / 2.0)
-        out["members"].append(count)
-    if not out["centre"]:
+        cuts = _cut_batch(q, qn, n, p, mask, grid_idx, feats, alphas, phis, rho, half, link, exact=False)
+        # where the slab also caught another part (a leg beside this one, an arm across the
+        # ball's rim), only the seed's own piece of it is the slice: evaluated again so
+        redo = np.flatnonzero(~(cuts.valid & cuts.closed)) if exact else np.zeros(0, np.int64)
+        if len(redo):
+            again = _cut_batch(q[redo], qn[redo], n[redo], p[redo], mask[redo], grid_idx[redo], feats[redo],
+                               alphas, phis, rho, half, link, exact=True)
+            better = again.valid & again.closed
+            if better.any():
+                keep = np.setdiff1d(np.arange(len(p)), redo[better])
+                cuts = Cuts.join([cuts.take(keep), again.take(better)])
+                cuts = cuts.take(np.argsort(np.concatenate([keep, redo[better]])))
+        batches.append(cuts)
+    if not batches:
         return Cuts(*(np.zeros((0, 3) if f.name in ("centre", "normal") else 1 if f.name == "member_ptr" else 0,
                                np.int64 if f.name.startswith("member_") else float) for f in fields(Cuts)))
-    joined = {k: np.concatenate(v) for k, v in out.items()}
-    joined["member_ptr"] = np.concatenate([[0], np.cumsum(joined["member_ptr"])])
-    return Cuts(**joined).take(np.argsort(by_count))
+    return Cuts.join(batches).take(np.argsort(by_count))
+
+
+def _cut_batch(q: np.ndarray, qn: np.ndarray, n: np.ndarray, p: np.ndarray, mask: np.ndarray,
+               grid_idx: np.ndarray, feats: np.ndarray, alphas: np.ndarray, phis: np.ndarray, rho: float,
+               half: float, link: float, exact: bool) -> Cuts:
+    """The two sweeps and the winning slice of a batch of seeds `p` (normals `n`), their
+    ball's points `q` relative to them (column 0: the seed; `mask` which are real,
+    `grid_idx` their grid indices, `feats` from _features). `exact`: every plane's slice
+    is first reduced to the seed's connected piece (_best_plane_exact)."""
+    u, v = frame(n)
+    n32 = n.astype(np.float32)
+    planes1 = np.cos(alphas)[None, :, None] * u[:, None] + np.sin(alphas)[None, :, None] * v[:, None]
+    if exact:
+        i1, clear1, small1 = _best_plane_exact(q, qn, n32, mask, feats, planes1.astype(np.float32), half, link,
+                                               NEAR * rho)
+    else:
+        i1, clear1, small1 = _best_plane(q, qn, n32, mask, feats, planes1.astype(np.float32), half)
+    best1 = planes1[np.arange(len(p)), np.maximum(i1, 0)]
+    planes2 = np.cos(phis)[None, :, None] * best1[:, None] + np.sin(phis)[None, :, None] * n[:, None]
+    if exact:
+        # the untilted plane, sweep 1's winner, stays on the shortlist: the near part of a
+        # tilted slab is the smaller, so the shortlist alone would prefer tilts
+        i2, clear2, small2 = _best_plane_exact(q, qn, n32, mask, feats, planes2.astype(np.float32), half, link,
+                                               NEAR * rho, listed=int(np.argmin(np.abs(phis))))
+    else:
+        i2, clear2, small2 = _best_plane(q, qn, n32, mask, feats, planes2.astype(np.float32), half)
+    m = planes2[np.arange(len(p)), np.maximum(i2, 0)]
+
+    # the winning slice, reduced to the part connected to the seed
+    member = (np.abs(np.einsum("bkc,bc->bk", q, m.astype(np.float32))) < half) & mask
+    pts, conn, order = _seed_pieces(q, member, link)
+    gi = np.take_along_axis(grid_idx, order, axis=1)
+    in_grid = conn & (gi >= 0)
+    w = conn.astype(np.float64)
+    e1, e2 = frame(m)
+    centre_rel = _centre(pts, w, e1, e2)
+    dist_c = np.linalg.norm(pts - centre_rel[:, None], axis=2)
+    count = conn.sum(axis=1)
+    radius = np.sum(dist_c * w, axis=1) / np.maximum(count, 1)
+    reach = np.max(np.where(conn, np.linalg.norm(pts, axis=2), 0.0), axis=1)
+    # a ring of fewer than ~10 points (radius under 1.5 spacings) is not resolved
+    resolved = (count >= MIN_MEMBERS) & (radius >= 1.5 * link / 2.0)
+    # a cross-section through P has its centre straight inside, along P's normal line
+    inward = np.abs(np.einsum("bc,bc->b", centre_rel, n)) > ALIGNED * np.linalg.norm(centre_rel, axis=1)
+    # ... and P lies on its ring: an arc cut off by a sparse patch (no ring closes
+    # through it) has its centroid next to P
+    inward &= np.linalg.norm(centre_rel, axis=1) >= ON_RING * radius
+    # ... and the ring goes round its centre, with at most one wide gap (a hole): two
+    # parts joined by a coarse level's link (two legs) leave two
+    inward &= _second_gap(pts - centre_rel[:, None], conn, e1, e2) <= np.maximum(
+        np.radians(SECOND_GAP), SPARSE_GAP * 2.0 * np.pi / np.maximum(count, 1))
+    # ... and it is round enough: a ring's points all lie about one radius out (an
+    # oval's from half to one and a half); a slab along the surface (two strips, the
+    # centre between them) has points near its centre and far beyond
+    near_c, far_c = _spread(dist_c, conn)
+    inward &= (near_c >= ROUND[0] * radius) & (far_c <= ROUND[1] * radius)
+    counts = in_grid.sum(axis=1)
+    return Cuts(centre=p + centre_rel, normal=m, radius=radius, extent=np.max(np.where(conn, dist_c, 0.0), axis=1),
+                closed=(reach < 0.85 * rho) & ~(small1 | small2), valid=resolved & inward & clear1 & clear2,
+                members=count, resolved=radius >= 1.5 * link / 2.0, shaped=inward & clear1 & clear2,
+                member_ptr=np.concatenate([[0], np.cumsum(counts)]), member_idx=gi[in_grid])
+
+
+def _seed_pieces(q: np.ndarray, member: np.ndarray, link: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each row's slab members (`member` of the points `q`, column 0 the seed) compacted
+    to the front, seed first: their positions, which are connected to the seed in steps
+    shorter than `link`, and the column order that compacted them."""
+    width = int(member.sum(axis=1).max())
+    order = np.argsort(~member, axis=1, kind="stable")[:, :width]  # members first, seed first
+    pts = np.take_along_axis(q, order[..., None], axis=1).astype(np.float64)
+    conn = _connected_from_seed(pts, np.take_along_axis(member, order, axis=1), link)
+    return pts, conn, order
+
+
+def _best_plane_exact(q: np.ndarray, qn: np.ndarray, n: np.ndarray, mask: np.ndarray, feats: np.ndarray,
+                      planes: np.ndarray, half: float, link: float, near: float,
+                      listed: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """_best_plane with each plane's slice first reduced to its piece connected to the
+    seed: another part the slab passes through (a second leg, an arm reaching the rim of
+    the ball) neither sizes the slice nor cuts it short. The connectivity search is costly,
+    so it runs on a shortlist: the SHORTLIST planes by the size of their slab within `near`
+    of the seed (where the seed's own ring lies) and the plane `listed`, then the same
+    tests and size as _best_plane on each one's piece."""
+    b = len(q)
+    d = np.abs(np.matmul(planes, q.transpose(0, 2, 1)))  # (B,K,k)
+    member = (d < half) & mask[:, None, :]
+    close = np.einsum("bkc,bkc->bk", q, q) < near * near
+    sums = np.matmul((member & close[:, None, :]).astype(np.float32), feats)
+    count = sums[..., 0]
+    inv = 1.0 / np.maximum(count, 1.0)
+    centre = sums[..., 1:4] * inv[..., None]
+    rms = np.sqrt(np.maximum(sums[..., 4] * inv - np.einsum("bpc,bpc->bp", centre, centre), 0.0))
+    cos2 = _cos2(sums, planes) * inv
+    shortlist = (count >= MIN_MEMBERS) & (cos2 <= GRAZING)
+    rank = np.where(shortlist, rms * (1.0 + TILT * cos2), np.inf)
+    if listed is not None:
+        rank[:, listed] = np.where(shortlist[:, listed], -1.0, np.inf)
+    top = np.argsort(rank, axis=1)[:, :SHORTLIST]  # (B,T)
+    on_list = np.take_along_axis(shortlist, top, axis=1)
+    rows = np.repeat(np.arange(b), SHORTLIST)
+    pt = planes[rows, top.ravel()]  # (B*T,3)
+    slab = member[rows, top.ravel()] & on_list.ravel()[:, None]
+    slab[:, 0] = True  # the seed: a row with no listed plane still has its column
+    pts, conn, order = _seed_pieces(q[rows], slab, link)
+    w = conn.astype(np.float32)
+    f = np.take_along_axis(feats[rows], order[..., None], axis=1)
+    sums = np.einsum("rk,rkf->rf", w, f)
+    count = sums[:, 0]
+    inv = 1.0 / np.maximum(count, 1.0)
+    centre = sums[:, 1:4] * inv[:, None]
+    cos2 = _cos2(sums, pt) * inv
+    qn_piece = np.take_along_axis(qn[rows], order[..., None], axis=1)
+    facing = np.einsum("rk,rk->r", np.abs(np.einsum("rkc,rc->rk", qn_piece, pt)), w) * inv
+    size = np.einsum("rk,rk->r", np.linalg.norm(pts - centre[:, None], axis=2), w) * inv * (1.0 + TILT * cos2)
+    may_cross = on_list.ravel() & (count >= MIN_MEMBERS) & (cos2 <= GRAZING) & (facing <= GRAZING)
+    rim_cut, border_cut = sums[:, 5] > 0, sums[:, 6] > 0
+    inward = np.abs(np.einsum("rc,rc->r", centre, n[rows])) > ALIGNED * np.linalg.norm(centre, axis=1)
+    candidate = (may_cross & ~rim_cut & inward).reshape(b, SHORTLIST)
+    whole = candidate & ~border_cut.reshape(b, SHORTLIST)
+    candidate = np.where(whole.any(axis=1, keepdims=True), whole, candidate)
+    size = np.where(candidate, size.reshape(b, SHORTLIST), np.inf)
+    pick = np.argmin(size, axis=1)
+    clear = np.isfinite(size[np.arange(b), pick])
+    best = np.where(clear, top[np.arange(b), pick], -1)
+    too_small = ~clear & (may_cross & rim_cut & ~border_cut).reshape(b, SHORTLIST).any(axis=1)
+    return best, clear, too_small
+
+
+def _cos2(sums: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """Sum over a slice's members of (normal . m)^2, from their summed normal moments
+    (columns 7-12 of _features)."""
+    return (sums[..., 7] * m[..., 0] ** 2 + sums[..., 8] * m[..., 1] ** 2 + sums[..., 9] * m[..., 2] ** 2
+            + 2.0 * (sums[..., 10] * m[..., 0] * m[..., 1] + sums[..., 11] * m[..., 0] * m[..., 2]
+                     + sums[..., 12] * m[..., 1] * m[..., 2]))

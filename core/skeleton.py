@@ -173,7 +173,7 @@ def extract_skeleton(points: np.ndarray, normals: np.ndarray | None = None,
     levels, fine, noisy = build_levels(cond.points, params.max_points, params.neighbours, rng, check)
     _check_surface(levels[0].points)
     check()
-    slices = find_slices(levels, params, report, check)
+    slices = find_slices(levels, params, report, check, noisy)
     spacing = np.array([lv.spacing for lv in levels])
 
     report(0.8, "building the skeleton tree")

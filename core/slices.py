@@ -62,14 +62,14 @@ def _level_for(radius: np.ndarray, levels: list[Level]) -> np.ndarray:
 def _cut_with_retries(levels: list[Level], params: SkeletonParams, seeds: np.ndarray,
                       level: np.ndarray, radius: np.ndarray, on_done: Callable[[int], None],
                       check: Callable[[], None], grow_in_place: bool = False,
-                      floor: np.ndarray | None = None) -> list[tuple[np.ndarray, Cuts, int]]:
+                      floor: np.ndarray | None = None, exact: bool = True) -> list[tuple[np.ndarray, Cuts, int]]:
     """Cut every seed at its level; retry a slice that reaches the rim of its ball once,
     one level coarser with twice the ball (`grow_in_place`: on the same level while the
     ball is at most _WIDEST_BALL spacings, and as often as it takes), and a ring too small
     for its level's spacing one level finer; at or below `floor` (per seed, the level of
     the scan's own sampling) a copy of such a seed also goes one level coarser, where its
-    ring may be narrower than a valid ring there. Returns (seed ids, cuts, level) groups
-    of accepted slices."""
+    ring may be narrower than a valid ring there. `exact`: see cutting.optimal_cuts.
+    Returns (seed ids, cuts, level) groups of accepted slices."""
     level, radius = level.copy(), radius.copy()
     floor = np.zeros(len(seeds), np.int64) if floor is None else floor
     went_up = np.zeros(len(seeds), bool)  # a seed moves one way only: no ping-pong
@@ -102,7 +102,7 @@ def _cut_with_retries(levels: list[Level], params: SkeletonParams, seeds: np.nda
             lam = params.thickness * lvl.spacing
             rho = float(np.median(np.maximum(params.ball * radius[ids], 6.0 * lvl.spacing)))
             cuts = optimal_cuts(lvl.grid, lvl.normals, lvl.border, seeds[ids], lvl.normals[at], rho, lam,
-                                params.angle_step, LINK * lvl.spacing, check)
+                                params.angle_step, LINK * lvl.spacing, check, exact)
             ok = cuts.closed & cuts.valid
             # a copy's level is coarser than its ring by design: its ring need not span 1.5
             # spacings, only be round, through its seed and of MIN_MEMBERS points
@@ -141,7 +141,10 @@ def _cut_with_retries(levels: list[Level], params: SkeletonParams, seeds: np.nda
 
 
 def find_slices(levels: list[Level], params: SkeletonParams,
-                progress: Callable[[float, str], None], check: Callable[[], None]) -> Slices:
+                progress: Callable[[float, str], None], check: Callable[[], None], noisy: bool = False) -> Slices:
+    """The slices of the pyramid `levels`. On a `noisy` scan (core/denoise.py) no seed is
+    swept again on its slab's piece through it (core/cutting.py, `exact`): the averaged
+    shell still folds, so which points of a slab link up is the noise's doing."""
     # 1. the local radius, from sparse seeds cut coarse to fine
     coarse_lv = _coarsest_with(levels, _COARSE_POINTS)
     sparse_lv = int(np.argmin([abs(np.log(len(lv.points) / _SPARSE_SEEDS)) for lv in levels]))
@@ -154,7 +157,7 @@ def find_slices(levels: list[Level], params: SkeletonParams,
     for start in (6.0, 9.0, 13.5):
         start_r = np.full(len(sparse.points), start * levels[coarse_lv].spacing / params.ball)
         found = _cut_with_retries(levels, params, sparse.points, start_lv, start_r,
-                                  lambda n: None, check, grow_in_place=True)
+                                  lambda n: None, check, grow_in_place=True, exact=not noisy)
         if found:
             break
     # radii on the coarse level's points, then every level-0 point takes its coarse owner's
@@ -189,7 +192,8 @@ def find_slices(levels: list[Level], params: SkeletonParams,
         progress(0.1 + 0.6 * min(done[0] / max(len(seeds), 1), 1.0), f"cutting planes: {done[0]} slices")
 
     seed_floor = np.concatenate([sparse_of[lv.base[p]] for lv, p in zip(levels, picks)])
-    accepted = _cut_with_retries(levels, params, seeds, seed_lv, seed_r, on_done, check, floor=seed_floor)
+    accepted = _cut_with_retries(levels, params, seeds, seed_lv, seed_r, on_done, check, floor=seed_floor,
+                                 exact=not noisy)
     if not accepted:  # no ring anywhere: the thin parts' following (core/thin.py) is all there is
         return Slices(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0, np.int64), np.zeros(1, np.int64),
                       np.zeros(0, np.int64), np.zeros(len(levels[0].points), bool))
