@@ -437,9 +437,10 @@ def _best_plane_exact(q: np.ndarray, qn: np.ndarray, n: np.ndarray, mask: np.nda
     rank = np.where(shortlist, rms * (1.0 + TILT * cos2), np.inf)
     if listed is not None:
         rank[:, listed] = np.where(shortlist[:, listed], -1.0, np.inf)
-    top = np.argsort(rank, axis=1)[:, :SHORTLIST]  # (B,T)
+    t = min(SHORTLIST, planes.shape[1])
+    top = np.argsort(rank, axis=1)[:, :t]  # (B,T)
     on_list = np.take_along_axis(shortlist, top, axis=1)
-    rows = np.repeat(np.arange(b), SHORTLIST)
+    rows = np.repeat(np.arange(b), t)
     pt = planes[rows, top.ravel()]  # (B*T,3)
     slab = member[rows, top.ravel()] & on_list.ravel()[:, None]
     slab[:, 0] = True  # the seed: a row with no listed plane still has its column
@@ -457,14 +458,14 @@ def _best_plane_exact(q: np.ndarray, qn: np.ndarray, n: np.ndarray, mask: np.nda
     may_cross = on_list.ravel() & (count >= MIN_MEMBERS) & (cos2 <= GRAZING) & (facing <= GRAZING)
     rim_cut, border_cut = sums[:, 5] > 0, sums[:, 6] > 0
     inward = np.abs(np.einsum("rc,rc->r", centre, n[rows])) > ALIGNED * np.linalg.norm(centre, axis=1)
-    candidate = (may_cross & ~rim_cut & inward).reshape(b, SHORTLIST)
-    whole = candidate & ~border_cut.reshape(b, SHORTLIST)
+    candidate = (may_cross & ~rim_cut & inward).reshape(b, t)
+    whole = candidate & ~border_cut.reshape(b, t)
     candidate = np.where(whole.any(axis=1, keepdims=True), whole, candidate)
-    size = np.where(candidate, size.reshape(b, SHORTLIST), np.inf)
+    size = np.where(candidate, size.reshape(b, t), np.inf)
     pick = np.argmin(size, axis=1)
     clear = np.isfinite(size[np.arange(b), pick])
     best = np.where(clear, top[np.arange(b), pick], -1)
-    too_small = ~clear & (may_cross & rim_cut & ~border_cut).reshape(b, SHORTLIST).any(axis=1)
+    too_small = ~clear & (may_cross & rim_cut & ~border_cut).reshape(b, t).any(axis=1)
     return best, clear, too_small
 
 
