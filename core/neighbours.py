@@ -52,12 +52,21 @@ class Grid:
         """Flat (query row, point index) pairs for every point in the cells within `reach`."""
         r = np.arange(-reach, reach + 1)
         offsets = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)
-        ijk = self._cell_of(q)[:, None, :] + offsets[None, :, :]
-        inside = np.all((ijk >= 0) & (ijk < self.dims), axis=-1)
-        keys = self._key(np.clip(ijk, 0, self.dims - 1))
+        cells = self._cell_of(q)
+        # keys are linear in the cell, so a query's neighbour cells are its key plus fixed
+        # offsets, except where the cube crosses the grid's edge: those cells are -1 (none)
+        keys = self._key(cells)[:, None] + self._key(offsets)[None, :]
+        edge = np.flatnonzero(np.any((cells < reach) | (cells >= self.dims - reach), axis=1))
+        if len(edge):
+            # per axis, which of the 2 reach + 1 offsets stay inside; a cell is inside when
+            # all three do (offsets run over i, then j, then k, as meshgrid "ij" made them)
+            at = cells[edge][:, :, None] + r[None, None, :]  # (E,3,2r+1)
+            ok = (at >= 0) & (at < self.dims[None, :, None])
+            inside = ok[:, 0, :, None, None] & ok[:, 1, None, :, None] & ok[:, 2, None, None, :]
+            keys[edge] = np.where(inside.reshape(len(edge), -1), keys[edge], -1)
         pos = np.searchsorted(self.keys, keys)
         pos = np.minimum(pos, len(self.keys) - 1)
-        found = inside & (self.keys[pos] == keys)
+        found = self.keys[pos] == keys
         counts = np.where(found, self.counts[pos], 0).ravel()
         starts = np.where(found, self.starts[pos], 0).ravel()
         rows = np.repeat(np.repeat(np.arange(len(q)), offsets.shape[0]), counts)
