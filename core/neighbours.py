@@ -110,10 +110,11 @@ class Grid:
         k = min(k, len(self.points))
         out_i = np.empty((len(queries), k), np.int64)
         out_d = np.empty((len(queries), k), np.float64)
+        start = self.cell  # half-width of the first scanned cube, doubled until answered
         for lo in range(0, len(queries), _CHUNK):
             q = queries[lo : lo + _CHUNK]
             todo = np.arange(len(q))
-            scan = self.cell  # half-width of the scanned cube, doubled until answered
+            scan, answered = start, []
             while len(todo):
                 # far queries scan a coarser grid over the same points (same indices)
                 grid = self._for_radius(scan) if scan > 2.0 * self.cell else self
@@ -142,8 +143,13 @@ class Grid:
                 rows_ok = todo[ok]
                 out_i[lo + rows_ok] = np.take_along_axis(padi, part, axis=1)[ok]
                 out_d[lo + rows_ok] = np.sqrt(pd[ok])
+                answered.append((scan, len(rows_ok)))
                 todo = todo[~ok]
                 scan *= 2.0
+            # the next chunk starts with the cube that answered most of this one: where the
+            # cells are small for k (few points each), the first scans answer nobody
+            done = np.cumsum([n for _, n in answered])
+            start = answered[int(np.searchsorted(done, 0.5 * len(q)))][0]
         return out_i, out_d
 
 
