@@ -135,22 +135,14 @@ def _best_plane(q: np.ndarray, qn: np.ndarray, n: np.ndarray, mask: np.ndarray, 
     member = d < half
     member &= mask[:, None, :]
     sums = np.matmul(member.astype(np.float32), feats)  # (B,K,13)
-    count = sums[..., 0]
-    inv = 1.0 / np.maximum(count, 1.0)
-    centre = sums[..., 1:4] * inv[..., None]
-    rms = np.sqrt(np.maximum(sums[..., 4] * inv - np.einsum("bpc,bpc->bp", centre, centre), 0.0))
-    cos2 = _cos2(sums, planes) * inv
+    count, inv, centre, rms, cos2 = _moments(sums, planes)
     enough = count >= MIN_MEMBERS
     # |cos| >= cos^2, so a mean cos^2 over GRAZING is grazing for sure
     may_cross = enough & (cos2 <= GRAZING)
     rim_cut, border_cut = sums[..., 5] > 0, sums[..., 6] > 0
     # a cross-section through P has its centre straight inside, along P's normal line
     inward = np.abs(np.einsum("bpc,bc->bp", centre, n)) > ALIGNED * np.sqrt(np.einsum("bpc,bpc->bp", centre, centre))
-    candidate = may_cross & ~rim_cut & inward
-    # where every plane runs into the scan's border (a hole across the ring), the cut-short
-    # rings compete among themselves: the circle fit still finds their centre
-    whole = candidate & ~border_cut
-    candidate = np.where(whole.any(axis=1, keepdims=True), whole, candidate)
+    candidate = _prefer_whole(may_cross & ~rim_cut & inward, border_cut)
     tilt = 1.0 + TILT * cos2
     top = np.argpartition(np.where(candidate, rms * tilt, np.inf), TOP - 1, axis=1)[:, :TOP]  # (B,T)
     # exact size and facing of the TOP planes
@@ -428,11 +420,7 @@ def _best_plane_exact(q: np.ndarray, qn: np.ndarray, n: np.ndarray, mask: np.nda
     member = (d < half) & mask[:, None, :]
     close = np.einsum("bkc,bkc->bk", q, q) < near * near
     sums = np.matmul((member & close[:, None, :]).astype(np.float32), feats)
-    count = sums[..., 0]
-    inv = 1.0 / np.maximum(count, 1.0)
-    centre = sums[..., 1:4] * inv[..., None]
-    rms = np.sqrt(np.maximum(sums[..., 4] * inv - np.einsum("bpc,bpc->bp", centre, centre), 0.0))
-    cos2 = _cos2(sums, planes) * inv
+    count, inv, centre, rms, cos2 = _moments(sums, planes)
     shortlist = (count >= MIN_MEMBERS) & (cos2 <= GRAZING)
     rank = np.where(shortlist, rms * (1.0 + TILT * cos2), np.inf)
     if listed is not None:
@@ -448,25 +436,38 @@ def _best_plane_exact(q: np.ndarray, qn: np.ndarray, n: np.ndarray, mask: np.nda
     w = conn.astype(np.float32)
     f = np.take_along_axis(feats[rows], order[..., None], axis=1)
     sums = np.einsum("rk,rkf->rf", w, f)
-    count = sums[:, 0]
-    inv = 1.0 / np.maximum(count, 1.0)
-    centre = sums[:, 1:4] * inv[:, None]
-    cos2 = _cos2(sums, pt) * inv
+    count, inv, centre, _, cos2 = _moments(sums, pt)
     qn_piece = np.take_along_axis(qn[rows], order[..., None], axis=1)
     facing = np.einsum("rk,rk->r", np.abs(np.einsum("rkc,rc->rk", qn_piece, pt)), w) * inv
     size = np.einsum("rk,rk->r", np.linalg.norm(pts - centre[:, None], axis=2), w) * inv * (1.0 + TILT * cos2)
     may_cross = on_list.ravel() & (count >= MIN_MEMBERS) & (cos2 <= GRAZING) & (facing <= GRAZING)
     rim_cut, border_cut = sums[:, 5] > 0, sums[:, 6] > 0
     inward = np.abs(np.einsum("rc,rc->r", centre, n[rows])) > ALIGNED * np.linalg.norm(centre, axis=1)
-    candidate = (may_cross & ~rim_cut & inward).reshape(b, t)
-    whole = candidate & ~border_cut.reshape(b, t)
-    candidate = np.where(whole.any(axis=1, keepdims=True), whole, candidate)
+    candidate = _prefer_whole((may_cross & ~rim_cut & inward).reshape(b, t), border_cut.reshape(b, t))
     size = np.where(candidate, size.reshape(b, t), np.inf)
     pick = np.argmin(size, axis=1)
     clear = np.isfinite(size[np.arange(b), pick])
     best = np.where(clear, top[np.arange(b), pick], -1)
     too_small = ~clear & (may_cross & rim_cut & ~border_cut).reshape(b, t).any(axis=1)
     return best, clear, too_small
+
+
+def _moments(sums: np.ndarray, planes: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Each slice's count, 1 / count, centroid, RMS radius and mean squared cosine of its
+    members' normals against its plane, from its summed features (_features)."""
+    count = sums[..., 0]
+    inv = 1.0 / np.maximum(count, 1.0)
+    centre = sums[..., 1:4] * inv[..., None]
+    rms = np.sqrt(np.maximum(sums[..., 4] * inv - np.einsum("...c,...c->...", centre, centre), 0.0))
+    return count, inv, centre, rms, _cos2(sums, planes) * inv
+
+
+def _prefer_whole(candidate: np.ndarray, border_cut: np.ndarray) -> np.ndarray:
+    """The candidates (seeds x planes) not cut short by the scan's border; where every
+    plane runs into the border (a hole across the ring), the cut-short rings compete among
+    themselves: the circle fit still finds their centre."""
+    whole = candidate & ~border_cut
+    return np.where(whole.any(axis=1, keepdims=True), whole, candidate)
 
 
 def _cos2(sums: np.ndarray, m: np.ndarray) -> np.ndarray:
