@@ -10,6 +10,7 @@ stages can rely on:
   diagonal, so that scale (1e-5 to 1e6) and offset (to 1e9) never matter and float32
   work downstream keeps its precision; results go back through `to_world`;
 - exact and near-exact duplicates (closer than MERGE of the diagonal) merged;
+- a noisy mesh smoothed over its own edges first (core/denoise.py);
 - a mesh's triangles sampled uniformly by area, SAMPLES_PER_EDGE points along a typical
   edge, so every cross-section holds a ring of points whatever the tessellation;
 - isolated points dropped: a point with fewer than OUTLIER_K others within some OUTLIER
@@ -25,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .denoise import mesh_noisy, smoothed_mesh
 from .errors import SliceRigError
 from .levels import sample_spacing
 from .neighbours import Grid
@@ -46,6 +48,7 @@ class Conditioned:
     merged: int  # input points that were duplicates of another
     outliers: int  # input points dropped as isolated
     samples: int  # surface samples added from the faces
+    smoothed: bool  # a noisy mesh, smoothed over its edges before sampling (core/denoise.py)
 
     def to_world(self, p: np.ndarray) -> np.ndarray:
         return np.asarray(p) * self.scale + self.offset
@@ -74,7 +77,16 @@ def condition(points: np.ndarray, faces: np.ndarray | None, rng: np.random.Gener
     first, of_input = _merge(rel, 0.0)
     again, of_first = _merge(rel[first], 0.5)
     first, of_input = first[again], of_first[of_input]
-    unique = rel[first]
+    unique, surface, smoothed = rel[first], rel, False
+    if faces is not None and len(faces):
+        faces = np.asarray(faces, np.int64)
+        # a noisy mesh is smoothed over its own edges, between its distinct vertices (a
+        # seam's copies move as one)
+        tri = of_input[faces]
+        tri = tri[(tri[:, 0] != tri[:, 1]) & (tri[:, 1] != tri[:, 2]) & (tri[:, 2] != tri[:, 0])]
+        if mesh_noisy(unique, tri):
+            unique, smoothed = smoothed_mesh(unique, tri), True
+            surface = unique[of_input]
     # the typical gap only sizes search grids: its own generator leaves `rng` as it was
     gap = sample_spacing(unique, np.random.default_rng(0))
     kept, outliers = _isolated(unique, gap)
@@ -87,9 +99,9 @@ def condition(points: np.ndarray, faces: np.ndarray | None, rng: np.random.Gener
         unique = unique[kept]
     samples = np.zeros((0, 3))
     if faces is not None and len(faces):
-        samples = _surface_samples(rel, np.asarray(faces, np.int64), rng)
+        samples = _surface_samples(surface, faces, rng)
     cloud = np.vstack([unique, samples]) if len(samples) else unique
-    return Conditioned(cloud, of_input, offset, scale, len(points) - len(first), outliers, len(samples))
+    return Conditioned(cloud, of_input, offset, scale, len(points) - len(first), outliers, len(samples), smoothed)
 
 
 def _merge(rel: np.ndarray, shift: float) -> tuple[np.ndarray, np.ndarray]:

@@ -9,6 +9,17 @@ every local normal is a guess and the gap between two legs fills with strays, so
 cloud's positions are replaced by the mean of their 24 nearest before the pyramid is
 built (a tube shrinks by some R^2 / 4r there, which moves no centre). The points' indices
 stay as they are: only the positions the planes are evaluated on change.
+
+A mesh's noise is removed on the mesh itself, before its triangles are sampled
+(core/condition.py): vertices pushed off the surface at random make adjacent faces turn
+against each other by 40-45 degrees (median) where a clean mesh's turn by 2-8, and they
+bend in and out alike (half the vertices bulge outward, where a closed clean surface or
+a coarse tube bulges out at 72-100 % of its vertices). A neuron's coarse cables turn by
+37-39 degrees too, but bulge out at 81-86 %: coarse, not noisy, and smoothing would
+thin them. A noisy mesh gets MESH_PASSES of Taubin's smoothing over its own edges
+(a step halfway to the neighbours' mean, then one back a little further, which keeps the
+volume): the mesh's connectivity never links two parts across a gap, as the averaging
+of nearest points would once it spans the noise (on the noisy Dinopet some ten spacings).
 """
 
 from __future__ import annotations
@@ -25,6 +36,13 @@ PASSES = 3
 _AVERAGED = 24  # a noisy position becomes the mean of this many nearest (noise / 5)
 _PROBES = 2000  # points the thickness is measured on
 _SCALE_POINTS = 20_000  # both are judged on a random subset this large: the same patch at any size
+NOISY_TURN = 20.0  # median angle between adjacent faces, degrees, above which a mesh is rough ...
+BULGE = 2.0 / 3.0  # ... and noisy when fewer of its vertices than this bulge outward
+# Taubin passes on a noisy mesh: on the noise series (Dinopet at 3 and 4.4 % of the
+# diagonal, the noisy horse) 10 passes keep 0.69-0.78 of the clean copy's skeleton, 40
+# keep 0.82-0.99
+MESH_PASSES = 40
+_TAUBIN = (0.5, -0.53)  # the two steps of a pass (Taubin 1995: lambda, mu)
 
 
 def subset(points: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -58,3 +76,59 @@ def averaged(points: np.ndarray, spacing: float, reps: np.ndarray) -> np.ndarray
         idx, _ = grid.knn(reps[lo : lo + 50_000], min(_AVERAGED, len(points)))
         out[lo : lo + len(idx)] = points[idx].mean(axis=1)
     return out
+
+
+def _mesh_edges(faces: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Each undirected edge of the triangles once, both ways (u, v)."""
+    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    e = np.unique(e[:, 0] * n + e[:, 1])
+    a, b = e // n, e % n
+    return np.concatenate([a, b]), np.concatenate([b, a])
+
+
+def _neighbour_mean(points: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Each point's mean over its edges (u, v); a point on no edge stays where it is."""
+    count = np.bincount(u, minlength=len(points))[:, None]
+    total = np.stack([np.bincount(u, weights=points[v, a], minlength=len(points)) for a in range(3)], axis=1)
+    return np.where(count > 0, total / np.maximum(count, 1), points)
+
+
+def mesh_noisy(points: np.ndarray, faces: np.ndarray) -> bool:
+    """Whether a mesh (its distinct vertices and non-degenerate triangles) is noisy: its
+    adjacent faces turn by over NOISY_TURN degrees (median) and fewer than BULGE of its
+    vertices bulge outward (see the module's note)."""
+    if len(faces) < 2:
+        return False
+    normal = np.cross(points[faces[:, 1]] - points[faces[:, 0]], points[faces[:, 2]] - points[faces[:, 0]])
+    unit = normal / np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-300)
+    # faces sharing an edge: sorted edge keys side by side
+    n = len(points)
+    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    key = e[:, 0] * n + e[:, 1]
+    order = np.argsort(key, kind="stable")
+    pair = np.flatnonzero(key[order[1:]] == key[order[:-1]])
+    if not len(pair):
+        return False
+    face = np.tile(np.arange(len(faces)), 3)
+    cos = np.einsum("ij,ij->i", unit[face[order[pair]]], unit[face[order[pair + 1]]])
+    if np.degrees(np.arccos(np.clip(np.median(np.abs(cos)), 0.0, 1.0))) <= NOISY_TURN:
+        return False
+    # outward: the winding's normals, turned round if they enclose a negative volume
+    vertex_normal = np.zeros_like(points)
+    for k in range(3):
+        np.add.at(vertex_normal, faces[:, k], normal)
+    volume = float(np.einsum("ij,ij->", points[faces[:, 0]], np.cross(points[faces[:, 1]], points[faces[:, 2]])))
+    u, v = _mesh_edges(faces, n)
+    used = np.bincount(u, minlength=n) > 0
+    bend = np.einsum("ij,ij->i", _neighbour_mean(points, u, v) - points, vertex_normal) * (1.0 if volume >= 0 else -1.0)
+    return float(np.mean(bend[used] < 0)) < BULGE
+
+
+def smoothed_mesh(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """The vertices after MESH_PASSES of Taubin's smoothing over the triangles' edges."""
+    u, v = _mesh_edges(faces, len(points))
+    p = points.copy()
+    for _ in range(MESH_PASSES):
+        for step in _TAUBIN:
+            p += step * (_neighbour_mean(p, u, v) - p)
+    return p

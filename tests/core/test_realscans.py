@@ -101,10 +101,25 @@ def test_a_coarse_mesh_is_sampled_by_its_faces():
     sk = extract_skeleton(verts, faces=faces)
     assert (sk.junctions, sk.ends, _parts(len(sk.nodes), sk.edges)) == (0, 2, 1)
     assert sk.meta["surface_samples"] >= 20_000
+    assert sk.meta["mesh_smoothed"] is False  # coarse, not noisy: its faces all bulge outward
     assert np.median(_axis_error(sk.nodes, 1.0, 0.08)) < 0.1
     assert len(sk.point_group) == len(verts) and sk.slice_count.min() > 0  # every vertex bound
     with pytest.raises(SliceRigError, match="at least 200"):
         extract_skeleton(verts)  # without its faces, 114 vertices are too few
+
+
+def test_a_noisy_mesh_is_smoothed_over_its_edges():
+    """Vertices pushed off a finely tessellated tube by half its radius at random (4 % of
+    the diagonal): as a cloud the samples fill a volume and are refused; smoothed over the
+    mesh's edges first, the tube is one centred chain."""
+    r = 0.08
+    verts, faces = tube_mesh(1.0, r, around=32, rings=int(1.0 / (2 * np.pi * r / 32)) + 1)
+    noisy = verts + np.random.default_rng(1).normal(0.0, 0.5 * r, verts.shape)
+    sk = extract_skeleton(noisy, faces=faces)
+    assert sk.meta["mesh_smoothed"] is True
+    assert (sk.junctions, sk.ends, _parts(len(sk.nodes), sk.edges)) == (0, 2, 1)
+    assert np.median(_axis_error(sk.nodes, 1.0, r)) < 0.15
+    assert len(sk.point_group) == len(verts) and sk.slice_count.min() > 0
 
 
 def test_slab_thickness_is_in_point_spacings():
@@ -274,6 +289,20 @@ def test_real_models_that_used_to_break(name):
     assert len(sk.edges) and sk.meta["coverage"] >= 0.5
     # nearly every point has slices (the rest, off every followed part, bind to the nearest bone)
     assert len(sk.point_group) == len(scan.points) and np.mean(sk.slice_count > 0) > 0.75
+
+
+@needs_data
+def test_a_noisy_real_mesh_gives_its_shape_not_a_scribble():
+    """The Dinopet with uniform noise of 3 % of the diagonal on its vertices: its body, head,
+    arms, legs and tail, not hundreds of forks wandering over the noise (472 junctions
+    before its mesh was smoothed; the clean copy has 7-12)."""
+    scan = read_scan(DATA / "Dinopet_random_0.030000.off")
+    sk = extract_skeleton(scan.points, faces=scan.faces)
+    assert sk.meta["mesh_smoothed"] is True
+    assert sk.junctions <= 20 and 8 <= sk.ends <= 25
+    # the chains reach into the head (top, z up) and the feet: the skeleton spans the body
+    lo, hi = scan.points[:, 2].min(), scan.points[:, 2].max()
+    assert sk.nodes[:, 2].min() < lo + 0.2 * (hi - lo) and sk.nodes[:, 2].max() > hi - 0.2 * (hi - lo)
 
 
 # ------------------------------------------------------------------ chains named on real scans
