@@ -39,8 +39,8 @@ _SCALE_POINTS = 20_000  # both are judged on a random subset this large: the sam
 NOISY_TURN = 20.0  # median angle between adjacent faces, degrees, above which a mesh is rough ...
 BULGE = 2.0 / 3.0  # ... and noisy when fewer of its vertices than this bulge outward
 # Taubin passes on a noisy mesh: on the noise series (Dinopet at 3 and 4.4 % of the
-# diagonal, the noisy horse) 10 passes keep 0.69-0.78 of the clean copy's skeleton, 40
-# keep 0.82-0.99
+# diagonal, the noisy horse; medians of three draws) 40 passes keep 0.68-0.99 of the clean
+# copy's skeleton, 80 no more (0.69-0.99)
 MESH_PASSES = 40
 _TAUBIN = (0.5, -0.53)  # the two steps of a pass (Taubin 1995: lambda, mu)
 
@@ -120,8 +120,9 @@ def mesh_noisy(points: np.ndarray, faces: np.ndarray) -> bool:
     volume = float(np.einsum("ij,ij->", points[faces[:, 0]], np.cross(points[faces[:, 1]], points[faces[:, 2]])))
     u, v = _mesh_edges(faces, n)
     used = np.bincount(u, minlength=n) > 0
-    bend = np.einsum("ij,ij->i", _neighbour_mean(points, u, v) - points, vertex_normal) * (1.0 if volume >= 0 else -1.0)
-    return float(np.mean(bend[used] < 0)) < BULGE
+    bend = np.einsum("ij,ij->i", _neighbour_mean(points, u, v) - points, vertex_normal)
+    outward = bend < 0 if volume >= 0 else bend > 0  # the neighbours' mean lies inside
+    return float(np.mean(outward[used])) < BULGE
 
 
 def smoothed_mesh(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
