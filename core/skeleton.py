@@ -187,9 +187,9 @@ def extract_skeleton(points: np.ndarray, normals: np.ndarray | None = None,
     report(0.85, "following thin parts")
     check()
     # followed on the unaveraged points: a band piece's centroid averages the noise itself
-    beyond = uncovered(fine.points, fine.spacing, tree.nodes, tree.edges, tree.radius, check)
-    thin = follow_thin(fine.points, fine.spacing, beyond & ~slices.reached[fine.base], tree.nodes, tree.radius,
-                       check)
+    beyond, depth = uncovered(fine.points, fine.spacing, tree.nodes, tree.edges, tree.radius, check)
+    thin = follow_thin(fine.points, fine.spacing, beyond & ~slices.reached[fine.base], depth, tree.nodes,
+                       tree.radius, check)
     check()
     slice_nodes = len(tree.nodes)
     tree, slices = _with_thin(tree, slices, thin, fine.base)

@@ -23,7 +23,12 @@ lengths of one band (STRIP).
 Only points on no slice's ring and farther from the slice skeleton than COVERED of its
 local radius (plus COVERED_SPACINGS spacings) are followed; a run shorter than MIN_BANDS
 bands or than LONG times its widest piece, or with fewer than MIN_POINTS points, is no
-part. Every band piece is also a slice of the
+part, and neither is one that never gets farther than PATCH local radii from the slice
+skeleton: a patch of the body the skeleton runs through, whose slices did not close
+(the camel's deep rump and humps: 2.5 radii out at most, followed a tangle of 21 forks
+over its surface; a run on the noisy horse, 1.9), not a part that grows out of it (a
+twig, a leaf, a finger, a cable: 3-375 radii out on the real scans; one neuron run of 46
+points, 2.7, is dropped). Every band piece is also a slice of the
 result (centre, radius, its points), so binding sees these parts like any other.
 """
 
@@ -44,6 +49,7 @@ COVERED_SPACINGS = 2.0  # ... plus this many spacings
 MIN_POINTS = 12  # a run of uncovered points smaller than this is no part
 MIN_BANDS = 3  # ... and so is one shorter than this many bands
 LONG = 3.0  # ... or than this many times its widest piece's radius
+PATCH = 3.0  # ... or one that stays within this many local radii of the slice skeleton
 TWIG = 2.0  # a twig shorter than this many (fork radius + band) is scatter, pruned
 CABLE = 2.5  # a part whose pieces are (nine in ten) at most this many spacings in radius is a cable ...
 CABLE_BAND = 1.0  # ... cut into bands this many spacings wide
@@ -123,12 +129,13 @@ def _graph(points: np.ndarray, spacing: float, check=lambda: None) -> tuple[np.n
 
 
 def uncovered(points: np.ndarray, spacing: float, nodes: np.ndarray, edges: np.ndarray,
-              radius: np.ndarray, check=lambda: None) -> np.ndarray:
-    """Points farther from the skeleton (its edges, sampled every half spacing) than
-    COVERED local radii plus COVERED_SPACINGS spacings: out of its reach. `check()` is
+              radius: np.ndarray, check=lambda: None) -> tuple[np.ndarray, np.ndarray]:
+    """Which points lie farther from the skeleton (its edges, sampled every half spacing)
+    than COVERED local radii plus COVERED_SPACINGS spacings, out of its reach, and every
+    point's distance from it in its local radii (inf without a skeleton). `check()` is
     called between batches of points (it raises to cancel)."""
     if not len(nodes):
-        return np.ones(len(points), bool)
+        return np.ones(len(points), bool), np.full(len(points), np.inf)
     samples, rad = [nodes], [radius]
     if len(edges):
         a, b = nodes[edges[:, 0]], nodes[edges[:, 1]]
@@ -141,18 +148,22 @@ def uncovered(points: np.ndarray, spacing: float, nodes: np.ndarray, edges: np.n
     # cells about a radius wide: most points lie a radius or so from the skeleton
     grid = Grid(samples, max(float(np.median(radius)), spacing))
     out = np.empty(len(points), bool)
+    depth = np.empty(len(points))
     for lo in range(0, len(points), _BATCH):
         check()
         near, dist = grid.knn(points[lo:lo + _BATCH], 1)
-        out[lo:lo + _BATCH] = dist[:, 0] > COVERED * rad[near[:, 0]] + COVERED_SPACINGS * spacing
-    return out
+        r = rad[near[:, 0]]
+        out[lo:lo + _BATCH] = dist[:, 0] > COVERED * r + COVERED_SPACINGS * spacing
+        depth[lo:lo + _BATCH] = dist[:, 0] / r
+    return out, depth
 
 
-def follow_thin(points: np.ndarray, spacing: float, far: np.ndarray, nodes: np.ndarray,
+def follow_thin(points: np.ndarray, spacing: float, far: np.ndarray, depth: np.ndarray, nodes: np.ndarray,
                 radius: np.ndarray, check=lambda: None) -> ThinParts:
     """The parts of `points` (level-0 points, sampling `spacing`) made of the points `far`
-    (on no slice's ring and out of the slice skeleton's reach, see `uncovered`), followed
-    by geodesic bands and joined to the skeleton (nodes, radius) where they touch it.
+    (on no slice's ring and out of the slice skeleton's reach, see `uncovered`: `depth`
+    is each point's distance from the slice skeleton in its local radii), followed by
+    geodesic bands and joined to the skeleton (nodes, radius) where they touch it.
     `check()` is called between the steps (it raises to cancel)."""
     empty = ThinParts(np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)), np.zeros((0, 2), np.int64),
                       np.zeros((0, 2), np.int64), np.zeros(1, np.int64), np.zeros(0, np.int64))
@@ -207,7 +218,10 @@ def follow_thin(points: np.ndarray, spacing: float, far: np.ndarray, nodes: np.n
     piece_part = np.zeros(n_pieces, np.int64)
     piece_part[piece] = part
     size = np.bincount(part, minlength=len(ids))
-    good = ((size >= MIN_POINTS) & (length >= np.maximum(MIN_BANDS * BAND * spacing, LONG * width)))[piece_part]
+    deepest = np.zeros(len(ids))
+    np.maximum.at(deepest, part, depth[ids])
+    good = ((size >= MIN_POINTS) & (length >= np.maximum(MIN_BANDS * BAND * spacing, LONG * width))
+            & (deepest > PATCH))[piece_part]
     # pieces of successive bands that touch are joined; the tree of that graph by length
     # (a link across a gap may skip a band; the cut lengths of one strip touch within it)
     step = ((band[v] > band[u]) | ((band[v] == band[u]) & (piece[u] < piece[v]))) & good[piece[u]] & good[piece[v]]

@@ -16,7 +16,7 @@ from slice_rig.core.pointio import read_scan
 from slice_rig.core.samples import make_sample
 from slice_rig.core.skeleton import extract_skeleton
 from slice_rig.core.graph import component_labels
-from slice_rig.core.thin import _geodesic
+from slice_rig.core.thin import _geodesic, follow_thin
 
 DATA = Path(__file__).resolve().parents[3] / "shared" / "data"
 needs_data = pytest.mark.skipif(not DATA.is_dir(), reason=f"{DATA} not found (third-party shapes, never in the repo)")
@@ -259,6 +259,23 @@ def test_a_strip_along_a_cable_is_cut_into_band_long_pieces():
     assert count.sum() == len(at) and len(count) == 12
 
 
+def test_a_run_that_stays_near_the_slice_skeleton_is_no_part():
+    """Points out of the slice skeleton's reach that never get farther than 2.5 of its
+    local radii from it are a patch of the body it runs through (a deep rump whose slices
+    did not close: followed, a tangle of forks over the surface); the same run reaching
+    farther out grows out of the body, and is followed."""
+    rng = np.random.default_rng(0)
+    t = np.arange(0.0, 1.0, 0.004)
+    twig = np.stack([rng.normal(scale=0.001, size=len(t)), rng.normal(scale=0.001, size=len(t)), t], axis=1)
+    nodes, radius = np.array([[0.0, 0.0, -0.1]]), np.array([0.1])
+    far = np.ones(len(twig), bool)
+    out = np.linalg.norm(twig - nodes[0], axis=1) / radius[0]  # 1 to 11 radii
+    grown = follow_thin(twig, 0.004, far, out, nodes, radius)
+    assert len(grown.nodes) > 20 and len(grown.edges) == len(grown.nodes) - 1
+    near = np.minimum(out, 2.5)
+    assert len(follow_thin(twig, 0.004, far, near, nodes, radius).nodes) == 0
+
+
 def test_geodesic_distance_follows_the_graph():
     # a path 0-1-2-3 and a shortcut 0-3 that is longer than the path
     u, v, w = np.array([0, 1, 2, 0]), np.array([1, 2, 3, 3]), np.array([1.0, 1.0, 1.0, 5.0])
@@ -303,6 +320,16 @@ def test_a_noisy_real_mesh_gives_its_shape_not_a_scribble():
     # the chains reach into the head (top, z up) and the feet: the skeleton spans the body
     lo, hi = scan.points[:, 2].min(), scan.points[:, 2].max()
     assert sk.nodes[:, 2].min() < lo + 0.2 * (hi - lo) and sk.nodes[:, 2].max() > hi - 0.2 * (hi - lo)
+
+
+@needs_data
+def test_a_deep_torso_whose_slices_do_not_close_is_no_tangle():
+    """The camel's rump and humps are deeper than wide and their slices do not close; their
+    points lie out of the slice skeleton's reach but within 2.5 of its radii. Followed as
+    a thin part they drew 21 forks over the rump (25 junctions); the camel has 2 to 4."""
+    scan = read_scan(DATA / "camel3n.off")
+    sk = extract_skeleton(scan.points, scan.normals)
+    assert sk.junctions <= 4 and 5 <= sk.ends <= 7
 
 
 # ------------------------------------------------------------------ chains named on real scans
