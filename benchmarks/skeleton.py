@@ -36,7 +36,8 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 OUT_DIR = REPO_ROOT / "benchmarks" / "out"
 
 # variant: (centredness mean <=, completeness >=); topology must be exact for all.
-TARGETS = {"clean": (0.05, 0.97), "noise": (0.05, 0.97), "hole": (0.12, 0.90), "nonuniform": (0.08, 0.95)}
+TARGETS = {"clean": (0.05, 0.97), "noise": (0.05, 0.97), "hole": (0.12, 0.90), "nonuniform": (0.08, 0.95),
+           "heavy_noise": (0.05, 0.97)}
 # points: (median seconds <=, peak memory bytes < or None)
 SPEED_TARGETS = {100_000: (5.0, None), 1_000_000: (40.0, 2 * 1024**3)}
 
@@ -112,9 +113,9 @@ def synthetic_table(rows: list[dict]) -> str:
             f"| {result} |")
     passed = sum(1 for r in rows if "error" not in r and not r["missed"])
     lines.append("")
-    lines.append(f"{passed}/{len(rows)} pass. Targets: clean, noise: centredness mean <= 0.05, completeness "
-                 ">= 0.97; hole: <= 0.12, >= 0.90; nonuniform: <= 0.08, >= 0.95; topology exact (junctions, "
-                 "ends, one part) for all. Centredness is in true radii.")
+    lines.append(f"{passed}/{len(rows)} pass. Targets: clean, noise, heavy_noise: centredness mean <= 0.05, "
+                 "completeness >= 0.97; hole: <= 0.12, >= 0.90; nonuniform: <= 0.08, >= 0.95; topology exact "
+                 "(junctions, ends, one part) for all. Centredness is in true radii.")
     return "\n".join(lines)
 
 

@@ -9,7 +9,7 @@ solid union with no interior points. The ground truth is the tubes' own centreli
 skeleton can be scored against exactly what the points were drawn from.
 
 `make_sample(shape, variant, n_points, seed)` is deterministic (bit-identical on numpy
-1.26 and 2.x here); "noise" and "hole" are the "clean" cloud of the same (shape, seed)
+1.26 and 2.x here); "noise", "heavy_noise" and "hole" are the "clean" cloud of the same (shape, seed)
 with something done to it.
 
 Precision: the centrelines are polylines within ~1e-4 r of the smooth curves the walls
@@ -27,7 +27,7 @@ import numpy as np
 from .errors import SliceRigError
 
 SHAPES = ("tube", "bent_tube", "helix", "y_branch", "quadruped", "vase")
-VARIANTS = ("clean", "noise", "hole", "nonuniform")
+VARIANTS = ("clean", "noise", "hole", "nonuniform", "heavy_noise")
 
 # Vertex spacing of every centreline, relative to the smallest radius of its tube. The
 # truth needs <= 0.1; half that keeps the polyline within ~1e-4 r of the smooth curve,
@@ -35,6 +35,7 @@ VARIANTS = ("clean", "noise", "hole", "nonuniform")
 _SPACING = 0.05
 _HOLE_SHARE = 0.15  # share of n_points removed by the "hole" variant
 _NOISE_SHARE = 0.01  # noise sigma relative to the bounding-box diagonal
+_HEAVY_NOISE_SHARE = 0.03  # ... in the "heavy_noise" variant
 _DENSITY_RATIO = 8.0  # densest / sparsest in the "nonuniform" variant
 
 
@@ -541,6 +542,8 @@ def make_sample(shape: str, variant: str = "clean", n_points: int = 20000, seed:
     - clean: n_points uniform by area on the surface, exact outward normals.
     - noise: the clean points moved by N(0, sigma) along uniformly random directions,
       sigma = 1% of the bounding-box diagonal; normals stay the clean ones.
+    - heavy_noise: the same with sigma = 3% of the diagonal (on the quadruped about a
+      leg's radius).
     - hole: the clean points minus round(0.15 * n_points) points on one side of one band,
       so the result has ~0.85 * n_points points (n_points counts before the removal).
     - nonuniform: n_points whose density falls smoothly by a factor of 8 along the
@@ -567,8 +570,9 @@ def make_sample(shape: str, variant: str = "clean", n_points: int = 20000, seed:
         return Sample(name, points, normals, truth)
 
     points, normals = _sample_union(geometry, n_points, base)
-    if variant == "noise":
-        sigma = _NOISE_SHARE * np.linalg.norm(points.max(0) - points.min(0))
+    if variant in ("noise", "heavy_noise"):
+        share = _NOISE_SHARE if variant == "noise" else _HEAVY_NOISE_SHARE
+        sigma = share * np.linalg.norm(points.max(0) - points.min(0))
         direction = _unit(extra.standard_normal((n_points, 3)))
         points = points + direction * (sigma * extra.standard_normal(n_points))[:, None]
     elif variant == "hole":
