@@ -125,7 +125,8 @@ class Outcome:
     bones: int | None = None
     unweighted: int | None = None
     skin: int | None = None  # vertices of the skin surface made over a point scan
-    noisy: bool = False
+    noisy: bool = False  # the points measured noisy: their positions were averaged before cutting
+    smoothed: bool = False  # a noisy mesh: smoothed over its own edges before its faces were sampled
     coverage: float | None = None  # share of the points within reach of the skeleton
     spacing: float | None = None  # the point spacing the slabs were sized from, scene units
     thickness: float | None = None  # slab thickness used, in spacings
@@ -136,7 +137,9 @@ class Outcome:
     def line(self) -> str:
         if self.note:
             return f"{self.name}: {self.note}"
-        parts = [f"{self.points} points" + (" (noisy: positions averaged before cutting)" if self.noisy else "")]
+        noise = [what for what, done in (("mesh smoothed over its edges", self.smoothed),
+                                         ("positions averaged", self.noisy)) if done]
+        parts = [f"{self.points} points" + (f" (noisy: {' and '.join(noise)} before cutting)" if noise else "")]
         if self.nodes is not None:
             parts.append(f"{self.nodes} skeleton nodes, {self.junctions} junctions")
         if self.coverage is not None:
@@ -279,7 +282,7 @@ class Job:
                 raise _named(scan.name, ex) from None
             sk = scan.skeleton
             scan.out.points, scan.out.nodes, scan.out.junctions = len(scan.points), len(sk.nodes), sk.junctions
-            scan.out.noisy = sk.noisy
+            scan.out.noisy, scan.out.smoothed = sk.noisy, sk.meta["mesh_smoothed"]
             scan.out.coverage, scan.out.spacing = sk.meta["coverage"], sk.meta["spacing"]
             scan.out.thickness = sk.meta["thickness"]
             if self.rig:

@@ -149,6 +149,28 @@ def test_extract_says_when_it_averaged_a_noisy_scan(addon, capfd):
         assert ("noisy: positions averaged before cutting" in out) == (obj is noisy), out
 
 
+def test_a_noisy_mesh_is_smoothed_for_cutting_and_left_as_it_was(addon, capfd):
+    """Vertices pushed off a tube by half its radius at random: the extractor smooths a copy
+    of the mesh over its edges (the report says so), the bones run along the tube, and the
+    user's vertices stay exactly where they were."""
+    obj = tube_mesh("noisy_mesh", radius=0.1, length=1.0, rings=61, segments=40)
+    co = np.empty(len(obj.data.vertices) * 3, dtype=np.float32)
+    obj.data.vertices.foreach_get("co", co)
+    co += np.random.default_rng(1).normal(0.0, 0.05, co.shape).astype(np.float32)
+    obj.data.vertices.foreach_set("co", co)
+    obj.data.update()
+    select_only(obj)
+    assert bpy.ops.object.slice_rig_auto() == {"FINISHED"}
+    out = capfd.readouterr().out
+    assert "noisy: mesh smoothed over its edges" in out, out
+    after = np.empty_like(co)
+    obj.data.vertices.foreach_get("co", after)
+    np.testing.assert_array_equal(after, co)
+    arm = obj.slice_rig.armature
+    heads = np.array([arm.matrix_world @ b.head_local for b in arm.data.bones])
+    assert len(heads) >= 3 and np.max(np.hypot(heads[:, 0], heads[:, 1])) < 0.03
+
+
 def test_a_coarse_mesh_rigs_through_its_faces(addon, capfd):
     """Eight vertices round a tube, rings 1.5 radii apart (as neuron meshes come): the
     vertices alone are too few to cut; the faces are sampled, every vertex is weighted,
