@@ -16,7 +16,8 @@ against each other by 40-45 degrees (median) where a clean mesh's turn by 2-8, a
 bend in and out alike (half the vertices bulge outward, where a closed clean surface or
 a coarse tube bulges out at 72-100 % of its vertices). A neuron's coarse cables turn by
 37-39 degrees too, but bulge out at 81-86 %: coarse, not noisy, and smoothing would
-thin them. A noisy mesh gets MESH_PASSES of Taubin's smoothing over its own edges
+thin them. Which way is out is not needed (an open scan has no inside): only whether
+most vertices bulge the same way. A noisy mesh gets MESH_PASSES of Taubin's smoothing over its own edges
 (a step halfway to the neighbours' mean, then one back a little further, which keeps the
 volume): the mesh's connectivity never links two parts across a gap, as the averaging
 of nearest points would once it spans the noise (on the noisy Dinopet some ten spacings).
@@ -37,7 +38,7 @@ _AVERAGED = 24  # a noisy position becomes the mean of this many nearest (noise 
 _PROBES = 2000  # points the thickness is measured on
 _SCALE_POINTS = 20_000  # both are judged on a random subset this large: the same patch at any size
 NOISY_TURN = 20.0  # median angle between adjacent faces, degrees, above which a mesh is rough ...
-BULGE = 2.0 / 3.0  # ... and noisy when fewer of its vertices than this bulge outward
+BULGE = 2.0 / 3.0  # ... and noisy when fewer of its vertices than this bulge the same way
 # Taubin passes on a noisy mesh: on the noise series (Dinopet at 3 and 4.4 % of the
 # diagonal, the noisy horse; medians of three draws) 40 passes keep 0.68-0.99 of the clean
 # copy's skeleton, 80 no more (0.69-0.99)
@@ -95,8 +96,8 @@ def _neighbour_mean(points: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndar
 
 def mesh_noisy(points: np.ndarray, faces: np.ndarray) -> bool:
     """Whether a mesh (its distinct vertices and non-degenerate triangles) is noisy: its
-    adjacent faces turn by over NOISY_TURN degrees (median) and fewer than BULGE of its
-    vertices bulge outward (see the module's note)."""
+    adjacent faces turn by over NOISY_TURN degrees (median) and its vertices bulge both
+    ways alike, fewer than BULGE of them the same way (see the module's note)."""
     if len(faces) < 2:
         return False
     normal = np.cross(points[faces[:, 1]] - points[faces[:, 0]], points[faces[:, 2]] - points[faces[:, 0]])
@@ -113,16 +114,17 @@ def mesh_noisy(points: np.ndarray, faces: np.ndarray) -> bool:
     cos = np.einsum("ij,ij->i", unit[face[order[pair]]], unit[face[order[pair + 1]]])
     if np.degrees(np.arccos(np.clip(np.median(np.abs(cos)), 0.0, 1.0))) <= NOISY_TURN:
         return False
-    # outward: the winding's normals, turned round if they enclose a negative volume
+    # a vertex bulges one way when its neighbours' mean lies behind it along its normal
+    # (the winding's); which way is out does not matter, only that most agree (an open
+    # scan encloses no volume that would tell)
     vertex_normal = np.zeros_like(points)
     for k in range(3):
         np.add.at(vertex_normal, faces[:, k], normal)
-    volume = float(np.einsum("ij,ij->", points[faces[:, 0]], np.cross(points[faces[:, 1]], points[faces[:, 2]])))
     u, v = _mesh_edges(faces, n)
     used = np.bincount(u, minlength=n) > 0
     bend = np.einsum("ij,ij->i", _neighbour_mean(points, u, v) - points, vertex_normal)
-    outward = bend < 0 if volume >= 0 else bend > 0  # the neighbours' mean lies inside
-    return float(np.mean(outward[used])) < BULGE
+    share = float(np.mean(bend[used] < 0))
+    return max(share, 1.0 - share) < BULGE
 
 
 def smoothed_mesh(points: np.ndarray, faces: np.ndarray) -> np.ndarray:

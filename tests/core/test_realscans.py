@@ -122,6 +122,25 @@ def test_a_noisy_mesh_is_smoothed_over_its_edges():
     assert len(sk.point_group) == len(verts) and sk.slice_count.min() > 0
 
 
+@pytest.mark.parametrize("caps", [True, False])
+def test_coarse_is_told_from_noisy_whichever_way_the_faces_wind(caps):
+    """A coarse tube's faces turn 45 degrees against each other, as noise makes them, but
+    its vertices all bulge the same way: not noisy, with the faces wound either way and
+    with its ends open (no inside to tell which way is out). Noise of a fifth of its
+    radius on the vertices of a fine tube is."""
+    from slice_rig.core.denoise import mesh_noisy
+
+    verts, faces = tube_mesh(around=8)
+    if not caps:
+        faces = faces[np.all(faces < len(verts) - 2, axis=1)]
+    for wound in (faces, faces[:, ::-1]):
+        assert not mesh_noisy(verts, wound)
+    fine, fine_faces = tube_mesh(around=32, rings=80)
+    noisy = fine + np.random.default_rng(2).normal(0.0, 0.2 * 0.08, fine.shape)
+    assert mesh_noisy(noisy, fine_faces) and mesh_noisy(noisy, fine_faces[:, ::-1])
+    assert not mesh_noisy(fine, fine_faces)
+
+
 def test_slab_thickness_is_in_point_spacings():
     """The same value means the same on every scan: 3 spacings is a thick slab, still one chain."""
     sample = make_sample("tube", "clean", 8000, seed=1)
