@@ -54,8 +54,9 @@ class Skeleton:
     seconds: float
     noisy: bool  # the scan measured noisy: its positions were averaged before cutting (core/denoise.py)
     # what was used and found, in scene units where a length: points, distinct, merged,
-    # outliers, surface_samples, mesh_smoothed, spacing, thickness (in spacings), angle_step, noisy,
-    # slice_nodes, thin_nodes, coverage (share of the points within reach of the skeleton)
+    # outliers, surface_samples, mesh_smoothed (a noisy mesh smoothed before sampling), spacing,
+    # thickness (in spacings), angle_step, noisy, slice_nodes, thin_nodes, coverage (share of
+    # the points within reach of the skeleton)
     meta: dict = field(default_factory=dict)
 
     @property
@@ -224,9 +225,9 @@ def extract_skeleton(points: np.ndarray, normals: np.ndarray | None = None,
     report(1.0, "done")
     k = cond.scale
     meta = {"points": len(p), "distinct": len(p) - cond.merged, "merged": cond.merged, "outliers": cond.outliers,
-            "surface_samples": cond.samples, "mesh_smoothed": cond.smoothed, "spacing": float(base.spacing * k), "thickness": params.thickness,
-            "angle_step": params.angle_step, "noisy": bool(noisy), "slice_nodes": slice_nodes,
-            "thin_nodes": len(thin.nodes), "coverage": round(coverage, 4)}
+            "surface_samples": cond.samples, "mesh_smoothed": cond.smoothed, "spacing": float(base.spacing * k),
+            "thickness": params.thickness, "angle_step": params.angle_step, "noisy": bool(noisy),
+            "slice_nodes": slice_nodes, "thin_nodes": len(thin.nodes), "coverage": round(coverage, 4)}
     return Skeleton(cond.to_world(tree.nodes), tree.edges, tree.radius * k, axis, cond.to_world(slices.centre),
                     slices.normal, slices.radius * k, slice_node, point_group.astype(_index(len(group_ptr))),
                     group_ptr.astype(_index(len(group_idx))), group_idx.astype(_index(len(slices.centre))),
