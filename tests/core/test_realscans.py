@@ -328,6 +328,22 @@ def test_real_models_that_used_to_break(name):
 
 
 @needs_data
+@pytest.mark.parametrize("name, noisy", [
+    ("Dinopet_gaussian_0.001000.off", True), ("Dinopet_random_0.030000.off", True), ("horse1_0.5.off", True),
+    ("horse1.off", False), ("elephant.obj", False), ("RiggedFigure.glb", False), ("torus.obj", False),
+    ("neuron_754534424.obj", False), ("neuron_1734350908.obj", False),
+])
+def test_real_meshes_are_told_noisy_or_coarse(name, noisy):
+    """Vertex noise (the noise series; the Dinopet's nearly clean copy is as rough) is
+    smoothed away; clean meshes and the neurons' coarse cables, whose faces turn as much
+    as noisy ones', are left as they are."""
+    from slice_rig.core.condition import condition
+
+    scan = read_scan(DATA / name)
+    assert condition(scan.points.astype(np.float64), scan.faces, np.random.default_rng(0)).smoothed is noisy
+
+
+@needs_data
 def test_a_noisy_real_mesh_gives_its_shape_not_a_scribble():
     """The Dinopet with uniform noise of 3 % of the diagonal on its vertices: its body, head,
     arms, legs and tail, not hundreds of forks wandering over the noise (472 junctions
