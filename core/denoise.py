@@ -17,9 +17,9 @@ bend in and out alike (half the vertices bulge outward, where a closed clean sur
 a coarse tube bulges out at 72-100 % of its vertices). A neuron's coarse cables turn by
 37-39 degrees too, but bulge out at 81-86 %: coarse, not noisy, and smoothing would
 thin them. Which way is out is not needed (an open scan has no inside): only whether
-most vertices bulge the same way. A noisy mesh gets MESH_PASSES of Taubin's smoothing over its own edges
-(a step halfway to the neighbours' mean, then one back a little further, which keeps the
-volume): the mesh's connectivity never links two parts across a gap, as the averaging
+most vertices bulge the same way. A noisy mesh gets MESH_PASSES of Taubin's smoothing
+over its own edges (a step halfway to the neighbours' mean, then one back a little
+further, which keeps the volume): the mesh's connectivity never links two parts across a gap, as the averaging
 of nearest points would once it spans the noise (on the noisy Dinopet some ten spacings).
 """
 
@@ -79,10 +79,16 @@ def averaged(points: np.ndarray, spacing: float, reps: np.ndarray) -> np.ndarray
     return out
 
 
+def _edge_keys(faces: np.ndarray, n: int) -> np.ndarray:
+    """(3F,) a key per side of every triangle (sides 0-1, then 1-2, then 2-0), the same for
+    the two triangles that share it: low vertex * n + high vertex."""
+    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    return e[:, 0] * n + e[:, 1]
+
+
 def _mesh_edges(faces: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     """Each undirected edge of the triangles once, both ways (u, v)."""
-    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
-    e = np.unique(e[:, 0] * n + e[:, 1])
+    e = np.unique(_edge_keys(faces, n))
     a, b = e // n, e % n
     return np.concatenate([a, b]), np.concatenate([b, a])
 
@@ -104,8 +110,7 @@ def mesh_noisy(points: np.ndarray, faces: np.ndarray) -> bool:
     unit = normal / np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-300)
     # faces sharing an edge: sorted edge keys side by side
     n = len(points)
-    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
-    key = e[:, 0] * n + e[:, 1]
+    key = _edge_keys(faces, n)
     order = np.argsort(key, kind="stable")
     pair = np.flatnonzero(key[order[1:]] == key[order[:-1]])
     if not len(pair):
