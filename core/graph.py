@@ -20,6 +20,7 @@ from .neighbours import Grid, csr_rows
 from .sampling import voxel_keys
 
 TRIM, TRIM_MIN = 1.0, 0.25  # radii of a chain's end dropped before its tip is extended: at most, at least
+PROTRUDE = 0.75  # a twig reaching this many of its own radii beyond its junction's radius is a part
 TIP_ANGLE = 20.0  # degrees: an end's nodes are kept where their slices and the nodes beyond keep to the chain
 AXIS_FIT = 4.0  # a branch axis at a junction is fitted over this many of its radii (at least the reach) ...
 BENT = 1.3  # ... or 2 or 3 times that while a quadratic explains its nodes no better than by this factor
@@ -253,10 +254,11 @@ def _length(pos: np.ndarray, path: list[int]) -> float:
 
 
 def prune_twigs(pos: np.ndarray, rad: np.ndarray, adj: list[set[int]], factor: float) -> None:
-    """Remove end chains shorter than `factor` radii of the junction they hang from, and
-    end chains that only double another chain (every node of theirs within half a radius
-    of a node of the rest: two rows of slice centres along one thin tube), the shortest
-    first, until none is left."""
+    """Remove end chains shorter than `factor` radii of the junction they hang from (unless
+    they reach PROTRUDE of their own radii beyond the junction's: a thin limb's stub on a
+    thick body, an elephant's arm), and end chains that only double another chain (every
+    node of theirs within half a radius of a node of the rest: two rows of slice centres
+    along one thin tube), the shortest first, until none is left."""
     grid = Grid(pos, max(float(np.median(rad)), 1e-12))
     while True:
         twigs = []
@@ -268,7 +270,8 @@ def prune_twigs(pos: np.ndarray, rad: np.ndarray, adj: list[set[int]], factor: f
             if len(adj[joint]) < 3:
                 continue  # a whole chain, not a twig
             length = _length(pos, path)
-            if length < factor * rad[joint] or _doubles(pos, rad, adj, path, grid):
+            out = length - rad[joint] >= PROTRUDE * float(np.median(rad[path[:-1]]))
+            if (length < factor * rad[joint] and not out) or _doubles(pos, rad, adj, path, grid):
                 twigs.append((length, path))
         if not twigs:
             return
@@ -472,7 +475,9 @@ def _join_axis(junction: np.ndarray, first: np.ndarray, axis: tuple[np.ndarray, 
 
 def collapse_junctions(pos: np.ndarray, rad: np.ndarray, adj: list[set[int]], factor: float) -> None:
     """Junctions joined by a chain shorter than `factor` local radii are one joint: the
-    chain is contracted into its first junction, placed at the chain's middle."""
+    chain is contracted into its first junction, placed at the chain's middle. The local
+    radius is the thinner junction's: a fork is as far from a thick body's junction as
+    its own size says (a head's fork above a torso's)."""
     changed = True
     while changed:
         changed = False
@@ -484,7 +489,7 @@ def collapse_junctions(pos: np.ndarray, rad: np.ndarray, adj: list[set[int]], fa
                 other = path[-1]
                 if other == j or len(adj[other]) < 3:
                     continue
-                if _length(pos, path) >= factor * max(rad[j], rad[other]):
+                if _length(pos, path) >= factor * min(rad[j], rad[other]):
                     continue
                 pos[j] = pos[path].mean(axis=0)
                 rad[j] = max(rad[j], rad[other])

@@ -25,7 +25,8 @@ class SkeletonParams:
     # pyramid level this sparse (smaller: more seeds, slower; planes are evaluated on the
     # finer level that fits the local radius either way)
     seed_spacing: float = 0.35
-    # twigs shorter than this many junction radii are noise and get pruned
+    # twigs shorter than this many junction radii are noise and get pruned (unless thin
+    # enough to stick out of the junction's body, core/graph.PROTRUDE)
     prune: float = 1.6
     # junctions closer than this many local radii are one joint
     merge: float = 2.0

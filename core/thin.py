@@ -352,7 +352,8 @@ def _split_strips(at: np.ndarray, piece: np.ndarray, centre: np.ndarray, in_cabl
 def _prune(centre: np.ndarray, reach: np.ndarray, pairs: np.ndarray) -> np.ndarray:
     """Twigs shorter than TWIG times (their fork piece's radius plus a band) are band
     scatter (a bump, a leaf, a noise speck): removed, the shortest first, as the slice
-    skeleton's twigs are."""
+    skeleton's twigs are (and, like those, kept when thin enough to stick out of the
+    fork's piece: core/graph.PROTRUDE)."""
     if not len(pairs):
         return pairs
     adj = _adjacency(len(centre), pairs)

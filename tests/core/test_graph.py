@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from slice_rig.core.graph import (TRIM, TRIM_MIN, _from_an_end, _join_axis, _long_bridges, _straight_axis,
-                                  _through_scan, _unreliable_end)
+from slice_rig.core.graph import (TRIM, TRIM_MIN, _adjacency, _from_an_end, _join_axis, _long_bridges,
+                                  _straight_axis, _through_scan, _unreliable_end, collapse_junctions, prune_twigs)
 from slice_rig.core.neighbours import Grid
 
 R = 0.05  # tube radius
@@ -156,3 +156,44 @@ def test_a_straight_branch_axis_is_fitted_long_and_a_curving_one_short():
     mid = 0.1 + 0.5 * 4 * r  # the middle of the first stretch: 4 radii from the start
     tangent = np.array([np.cos(mid / bend), 0.0, -np.sin(mid / bend)])
     assert abs(d @ tangent) > np.cos(np.radians(2.0))
+
+
+
+def _chains(pieces, step: float = 0.25):
+    """Straight chains (start node, direction, length, radius), nodes `step` apart; node 0
+    is a junction at the origin and a chain may start at the last node of an earlier one
+    (start -k: the end of the k-th chain from the last). Positions, radii, adjacency."""
+    pos, rad, adj, ends = [np.zeros(3)], [pieces[0][3]], [set()], []
+    for start, direction, length, r in pieces:
+        prev = 0 if start == 0 else ends[start]
+        d = np.asarray(direction, float) / np.linalg.norm(direction)
+        base = pos[prev]
+        for s in np.arange(step, length + 1e-9, step):
+            pos.append(base + s * d)
+            rad.append(r)
+            adj.append({prev})
+            adj[prev].add(len(pos) - 1)
+            prev = len(pos) - 1
+        ends.append(prev)
+    return np.array(pos), np.array(rad), adj
+
+
+def test_a_limb_stub_that_sticks_out_of_a_thick_body_is_kept_and_a_bump_is_pruned():
+    """A body of radius 2 (long up and down); sideways, a stub 3 long: thin (radius 0.8)
+    it reaches a radius of its own beyond the body's surface, a limb (an elephant's
+    arm); as thick as the body, it is a bump of the body's own slices."""
+    for stub_r, kept in ((0.8, True), (2.0, False)):
+        pos, rad, adj = _chains([(0, (0, 0, 1), 10.0, 2.0), (0, (0, 0, -1), 10.0, 2.0), (0, (1, 0, 0), 3.0, stub_r)])
+        prune_twigs(pos, rad, adj, 1.6)
+        assert (len(adj[0]) == 3) == kept, stub_r
+
+
+def test_a_fork_is_a_joint_of_its_own_at_its_own_size_from_a_thick_junction():
+    """A junction of radius 3 (a torso, long sideways) and, 4 above it, a fork into two
+    branches: a thin fork (radius 1, a head's) is a joint of its own; a fork as thick as
+    the torso's junction is the same joint."""
+    for fork_r, joints in ((1.0, 2), (3.0, 1)):
+        pos, rad, adj = _chains([(0, (1, 0, 0), 10.0, 3.0), (0, (-1, 0, 0), 10.0, 3.0), (0, (0, 0, 1), 4.0, fork_r),
+                                 (-1, (1, 0, 1), 10.0, fork_r), (-2, (-1, 0, 1), 10.0, fork_r)])
+        collapse_junctions(pos, rad, adj, 2.0)
+        assert sum(len(a) >= 3 for a in adj) == joints, fork_r
