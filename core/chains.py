@@ -10,7 +10,8 @@ the chains (core/bones.py):
 - the *body line* is the longest run of chains lying in the mirror plane; between the
   first and the last junction where limbs hang from it, it is the spine; beyond, at one
   end the neck and head, at the other the tail;
-- the head's end: the upper one of an upright body; else the arms' end when the body
+- the head's end: the upper one of an upright body (with one end beyond the limbs: the
+  head's when it leaves from the upper limb junction, or rises from the only one); else the arms' end when the body
   has arms and legs; else the thicker end (a head is thicker than a tail);
 - the body's forward axis points from the tail's end to the head's, and its left is
   up x forward (Blender's convention: a figure facing -Y has its left at +X), so .L/.R
@@ -192,9 +193,15 @@ def _label_body(chains: list[Chain], line: list[int], limb_roots: list[int], kin
     if end_a and end_b and upright:
         head_at_a = tip(end_a, True)[2] > tip(end_b, False)[2]
     elif upright and (end_a or end_b):
+        # one end beyond the limbs: the head's when it leaves from the upper of the outer
+        # limb junctions; with all limbs at one, when it rises from there on the whole
+        # (its tip may hang: an elephant's trunk)
         lone = end_a or end_b
-        lone_tip = tip(lone, bool(end_a))
-        head_at_a = bool(end_a) == (lone_tip[2] > pts[:, 2].mean())
+        at, other = (_point(chains, junctions[k])[2] for k in ((i0, i1) if end_a else (i1, i0)))
+        if i0 == i1:
+            other = at
+            at = np.concatenate([chains[c].points[:, 2] for c in lone]).mean()
+        head_at_a = bool(end_a) == (at > other)
     if head_at_a is None:
         arm_at, leg_at = at(("arm",)), at(("leg",))
         if arm_at and leg_at and np.mean(arm_at) != np.mean(leg_at):

@@ -204,12 +204,13 @@ def test_a_quadrupeds_chains_are_named_for_what_they_are_on_its_own_left_and_rig
     assert tips["neck"][0] > 0.5 and tips["tail"][0] < -0.5
 
 
-def _stick_figure() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _stick_figure(parts=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A standing figure facing -y (Blender's front view), mid-stride: hips at 1 m,
-    chest at 1.45 m, head up to 1.75 m, arms hanging, the left leg (+x) forward."""
-    parts = [((0, 0, 1.0), (0, 0, 1.45), 0.12), ((0, 0, 1.45), (0, 0, 1.75), 0.09),
-             ((0, 0, 1.45), (0.45, 0.0, 1.0), 0.05), ((0, 0, 1.45), (-0.45, 0.0, 1.0), 0.05),
-             ((0, 0, 1.0), (0.12, -0.25, 0.0), 0.07), ((0, 0, 1.0), (-0.12, 0.15, 0.0), 0.07)]
+    chest at 1.45 m, head up to 1.75 m, arms hanging, the left leg (+x) forward; or
+    `parts`, straight (start, end, radius) pieces."""
+    parts = parts or [((0, 0, 1.0), (0, 0, 1.45), 0.12), ((0, 0, 1.45), (0, 0, 1.75), 0.09),
+                      ((0, 0, 1.45), (0.45, 0.0, 1.0), 0.05), ((0, 0, 1.45), (-0.45, 0.0, 1.0), 0.05),
+                      ((0, 0, 1.0), (0.12, -0.25, 0.0), 0.07), ((0, 0, 1.0), (-0.12, 0.15, 0.0), 0.07)]
     nodes, edges, radius = [], [], []
     ids = {}
     for a, b, r in parts:
@@ -233,6 +234,23 @@ def test_a_standing_figure_gets_legs_in_a_stride_arms_spine_and_head():
     assert set(tips) == {"spine", "neck", "arm.L", "arm.R", "leg.L", "leg.R"}, sorted(tips)
     assert tips["leg.L"][0] > 0 > tips["leg.R"][0] and tips["arm.L"][0] > 0 > tips["arm.R"][0]
     assert tips["neck"][2] > 1.7  # the head is the top
+
+
+def test_a_sitting_up_figure_whose_trunk_hangs_from_its_head_has_a_head_not_a_tail():
+    """An elephant sitting up (its skeleton's legs and arms from one junction): the neck
+    rises to the head, whose trunk hangs down in front, below the head's junction. Its
+    ears are a limb pair too (arm_2), so the neck runs between limbs: a spine."""
+    body, head = (0, 0, 0.5), (0, 0, 1.0)
+    b = skeleton_to_bones(*_stick_figure([
+        (body, head, 0.2), (head, (0, -0.3, 0.45), 0.06),  # neck, trunk
+        (head, (0.3, 0.05, 1.1), 0.05), (head, (-0.3, 0.05, 1.1), 0.05),  # ears
+        (body, (0.3, 0, 0.55), 0.08), (body, (-0.3, 0, 0.55), 0.08),  # arms
+        (body, (0.15, 0, 0.0), 0.1), (body, (-0.15, 0, 0.0), 0.1)]))  # legs
+    check_structure(b)
+    assert sorted(set(b.chain_kind)) == ["arm", "head", "leg", "spine"], b.chain_kind
+    tips = _chain_tips(b)
+    assert tips["neck"][2] < 0.5, "the head chain is the trunk, down to its tip"
+    assert tips["leg.L"][0] > 0 > tips["leg.R"][0] and tips["arm.L"][0] > 0 > tips["arm.R"][0]
 
 
 def test_shapes_without_a_body_are_branches():
