@@ -255,6 +255,18 @@ def _centre(pts: np.ndarray, w: np.ndarray, e1: np.ndarray, e2: np.ndarray) -> n
     return np.where(sane[:, None], fitted, centroid)
 
 
+def sweep_angles(angle_step: float) -> tuple[np.ndarray, np.ndarray]:
+    """The two sweeps' angles in radians: about the normal over [0°, 180°), and tilts that
+    stop one step short of ±90°, where the plane would be the tangent plane. A step that
+    divides 180° within float32 rounding divides it: the panel stores 5° as 4.99999985°,
+    which must sweep the same planes as 5° (not one more, a copy of the first)."""
+    step = np.radians(angle_step)
+    slack = 1e-3 * step
+    alphas = np.arange(0.0, np.pi - slack, step)
+    phis = np.arange(-np.pi / 2 + step, np.pi / 2 - step + slack, step)
+    return alphas, phis
+
+
 def optimal_cuts(
     grid: Grid,
     grid_normals: np.ndarray,
@@ -272,11 +284,7 @@ def optimal_cuts(
     `grid_normals` are their unoriented normals and `border` flags the grid points on an
     open border of the scan. `exact`: seeds the fast sweep leaves without a ring are swept
     again on each plane's piece through the seed (_best_plane_exact)."""
-    step = np.radians(angle_step)
-    alphas = np.arange(0.0, np.pi - 1e-9, step)
-    # tilt angles stop one step short of ±90°, where the plane would be the tangent plane
-    limit = np.pi / 2 - step + 1e-9
-    phis = np.arange(-np.pi / 2 + step, limit, step)
+    alphas, phis = sweep_angles(angle_step)
     half = thickness / 2.0
     batches: list[Cuts] = []
 

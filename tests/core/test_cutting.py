@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from slice_rig.core.cutting import optimal_cuts
+from slice_rig.core.cutting import optimal_cuts, sweep_angles
 from slice_rig.core.neighbours import Grid
 
 R = 1.0  # tube radius
@@ -44,3 +44,20 @@ def test_a_slab_that_also_cuts_the_tube_beside_still_gives_the_seeds_own_ring():
     assert np.all(np.abs(cuts.radius[good] - R) < 0.1 * R)
     assert np.all(np.abs(np.abs(cuts.normal[good, 2]) - 1.0) < 0.02)  # across the tube
     assert np.all(cuts.take(good).member_idx < len(a)), "a slice holds points of the other tube"
+
+
+def test_the_panels_single_precision_angle_step_sweeps_the_command_lines_planes():
+    """The sidebar stores the angle step as float32 radians: 5 degrees comes back as
+    4.99999985. It swept one plane more (a copy of the first, which took a place among the
+    planes evaluated exactly): the elephant rigged in Blender lost a junction and 14 % of
+    its coverage against the same scan from the command line."""
+    import math
+
+    stored = math.degrees(float(np.float32(math.radians(5.0))))
+    assert stored != 5.0
+    for a, b in zip(sweep_angles(5.0), sweep_angles(stored)):
+        assert a.shape == b.shape and np.allclose(a, b, rtol=0, atol=1e-6)
+    alphas, phis = sweep_angles(5.0)
+    assert (len(alphas), len(phis)) == (36, 35) and np.isclose(np.degrees(phis[-1]), 85.0)
+    alphas, _ = sweep_angles(7.0)  # a step that does not divide 180 stops below it
+    assert np.isclose(np.degrees(alphas[-1]), 175.0)
