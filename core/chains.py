@@ -11,8 +11,9 @@ the chains (core/bones.py):
   first and the last junction where limbs hang from it, it is the spine; beyond, at one
   end the neck and head, at the other the tail;
 - the head's end: the upper one of an upright body (with one end beyond the limbs: the
-  head's when it leaves from the upper limb junction, or rises from the only one); else the arms' end when the body
-  has arms and legs; else the thicker end (a head is thicker than a tail);
+  head's when it leaves from the upper limb junction, or rises from the only one); else
+  the arms' end when the body has arms and legs; else the thicker end (a head is thicker
+  than a tail);
 - the body's forward axis points from the tail's end to the head's, and its left is
   up x forward (Blender's convention: a figure facing -Y has its left at +X), so .L/.R
   name the body's own sides; with two or more leg pairs the front ones are leg_fore, the
@@ -197,11 +198,10 @@ def _label_body(chains: list[Chain], line: list[int], limb_roots: list[int], kin
         # limb junctions; with all limbs at one, when it rises from there on the whole
         # (its tip may hang: an elephant's trunk)
         lone = end_a or end_b
-        at, other = (_point(chains, junctions[k])[2] for k in ((i0, i1) if end_a else (i1, i0)))
+        leaves, other = (_point(chains, junctions[k])[2] for k in ((i0, i1) if end_a else (i1, i0)))
         if i0 == i1:
-            other = at
-            at = np.concatenate([chains[c].points[:, 2] for c in lone]).mean()
-        head_at_a = bool(end_a) == (at > other)
+            leaves, other = np.concatenate([chains[c].points[:, 2] for c in lone]).mean(), leaves
+        head_at_a = bool(end_a) == (leaves > other)
     if head_at_a is None:
         arm_at, leg_at = at(("arm",)), at(("leg",))
         if arm_at and leg_at and np.mean(arm_at) != np.mean(leg_at):
