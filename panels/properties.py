@@ -55,6 +55,11 @@ def _advanced(defaults: SkeletonParams) -> dict:
 ADVANCED = tuple(_advanced(_DEFAULTS))
 
 
+def _decimal(value):
+    """A float property's value to the 6 significant digits single precision holds."""
+    return float(f"{value:.6g}") if isinstance(value, float) else value
+
+
 class SLICE_RIG_PG_settings(bpy.types.PropertyGroup):
     """How skeletons, bones and weights are made for the objects of this scene."""
 
@@ -112,11 +117,14 @@ class SLICE_RIG_PG_settings(bpy.types.PropertyGroup):
             self.up_axis[-1].lower()
 
     def skeleton_params(self) -> SkeletonParams:
-        """The extractor's parameters from these settings (SkeletonParams.check() judges them)."""
-        values = {name: getattr(self, name) for name in ADVANCED}
+        """The extractor's parameters from these settings (SkeletonParams.check() judges them),
+        each the decimal it was set to: Blender keeps floats in single precision (0.35 comes
+        back as 0.3499999940, 5 degrees as 4.99999985), and the defaults must rig a scan as
+        the command line's do."""
+        values = {name: _decimal(getattr(self, name)) for name in ADVANCED}
         return SkeletonParams(
-            thickness=self.thickness,
-            angle_step=math.degrees(self.angle_step),
+            thickness=_decimal(self.thickness),
+            angle_step=_decimal(math.degrees(self.angle_step)),
             **values,
         )
 

@@ -139,6 +139,20 @@ def test_operators_are_registered_with_house_names(addon):
     assert bpy.types.VIEW3D_PT_slice_rig_main.bl_category == "Slice Rig"
 
 
+def test_the_panels_defaults_are_the_command_lines(addon):
+    """Blender keeps the settings in single precision (5 degrees comes back as
+    4.99999985, 0.35 as 0.3499999940): the extractor must see the command line's values,
+    or a scan rigged from the sidebar gets another skeleton (the elephant: 1 junction and
+    63 % of its points reached against 2 and 79 %)."""
+    from slice_rig.core.params import SkeletonParams
+
+    settings = bpy.context.scene.slice_rig
+    assert settings.skeleton_params() == SkeletonParams()
+    settings.seed_spacing = 0.45
+    assert settings.skeleton_params().seed_spacing == 0.45
+    settings.property_unset("seed_spacing")
+
+
 def test_extract_says_when_it_averaged_a_noisy_scan(addon, capfd):
     noisy = cloud_object(make_sample("tube", "noise", 10000).points, "noisy")
     clean = sample_object("tube", 3000, "clean")

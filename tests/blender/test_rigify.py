@@ -89,8 +89,8 @@ DATA = Path(__file__).resolve().parents[3] / "shared" / "data"
 
 @pytest.mark.parametrize("name, up", [("wolf.obj", "z"), ("elephant.obj", "auto")])
 def test_rigify_generates_the_metarig_of_real_scans(addon, rigify, name, up):
-    """The wolf (named legs, spine, head, tail) and the elephant (its legs misnamed as
-    toes: see README, chain names) both generate, and bind to the DEF- bones."""
+    """The wolf (named legs, spine, head, tail) and the elephant (legs, a head, its ears
+    named as arms: see README, chain names) both generate, and bind to the DEF- bones."""
     path = DATA / name
     if not path.is_file():
         pytest.skip(f"{path} is not here (the shared test data lives beside the repository)")
