@@ -523,10 +523,13 @@ def _fallback_lateral(nodes: np.ndarray) -> np.ndarray:
 def _ground(nodes: np.ndarray, edges: np.ndarray, radius: np.ndarray) -> float:
     """The height of the scan's lowest point, from the skeleton: the lowest point of the
     round cross-section at each end of each edge (a tube lying flat reaches its radius
-    below its axis, a standing one ends at its end node)."""
+    below its axis, a standing one ends at its end node). An end node is the tip itself,
+    on the scan's surface: no cross-section below it (a foot's last edge, a little
+    tilted, would put the ground under the foot)."""
     d = nodes[edges[:, 1]] - nodes[edges[:, 0]]
     flat = np.sqrt(np.clip(1.0 - (d[:, 2] / np.maximum(np.linalg.norm(d, axis=1), 1e-300)) ** 2, 0.0, 1.0))
-    low = np.minimum(nodes[edges[:, 0], 2] - radius[edges[:, 0]] * flat, nodes[edges[:, 1], 2] - radius[edges[:, 1]] * flat)
+    inner = radius * (np.bincount(edges.ravel(), minlength=len(nodes)) != 1)
+    low = np.minimum(nodes[edges[:, 0], 2] - inner[edges[:, 0]] * flat, nodes[edges[:, 1], 2] - inner[edges[:, 1]] * flat)
     return float(low.min())
 
 
