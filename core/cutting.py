@@ -258,8 +258,8 @@ def _centre(pts: np.ndarray, w: np.ndarray, e1: np.ndarray, e2: np.ndarray) -> n
 def sweep_angles(angle_step: float) -> tuple[np.ndarray, np.ndarray]:
     """The two sweeps' angles in radians: about the normal over [0°, 180°), and tilts that
     stop one step short of ±90°, where the plane would be the tangent plane. A step that
-    divides 180° within float32 rounding divides it: the panel stores 5° as 4.99999985°,
-    which must sweep the same planes as 5° (not one more, a copy of the first)."""
+    divides 180° within float32 rounding divides it: 5° read back from single precision
+    (4.99999985°) must sweep the same planes as 5° (not one more, a copy of the first)."""
     step = np.radians(angle_step)
     slack = 1e-3 * step
     alphas = np.arange(0.0, np.pi - slack, step)

@@ -19,8 +19,9 @@ a coarse tube bulges out at 72-100 % of its vertices). A neuron's coarse cables 
 thin them. Which way is out is not needed (an open scan has no inside): only whether
 most vertices bulge the same way. A noisy mesh gets MESH_PASSES of Taubin's smoothing
 over its own edges (a step halfway to the neighbours' mean, then one back a little
-further, which keeps the volume): the mesh's connectivity never links two parts across a gap, as the averaging
-of nearest points would once it spans the noise (on the noisy Dinopet some ten spacings).
+further, which keeps the volume): the mesh's connectivity never links two parts across a
+gap, as the averaging of nearest points would once it spans the noise (on the noisy
+Dinopet some ten spacings).
 """
 
 from __future__ import annotations

@@ -270,8 +270,8 @@ def prune_twigs(pos: np.ndarray, rad: np.ndarray, adj: list[set[int]], factor: f
             if len(adj[joint]) < 3:
                 continue  # a whole chain, not a twig
             length = _length(pos, path)
-            out = length - rad[joint] >= PROTRUDE * float(np.median(rad[path[:-1]]))
-            if (length < factor * rad[joint] and not out) or _doubles(pos, rad, adj, path, grid):
+            short = length < factor * rad[joint] and length - rad[joint] < PROTRUDE * float(np.median(rad[path[:-1]]))
+            if short or _doubles(pos, rad, adj, path, grid):
                 twigs.append((length, path))
         if not twigs:
             return

@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from slice_rig.core.graph import (TRIM, TRIM_MIN, _adjacency, _from_an_end, _join_axis, _long_bridges,
-                                  _straight_axis, _through_scan, _unreliable_end, collapse_junctions, prune_twigs)
+from slice_rig.core.graph import (TRIM, TRIM_MIN, _from_an_end, _join_axis, _long_bridges, _straight_axis,
+                                  _through_scan, _unreliable_end, collapse_junctions, prune_twigs)
 from slice_rig.core.neighbours import Grid
 
 R = 0.05  # tube radius
