@@ -24,6 +24,10 @@ PROTRUDE = 0.75  # a twig reaching this many of its own radii beyond its junctio
 TIP_ANGLE = 20.0  # degrees: an end's nodes are kept where their slices and the nodes beyond keep to the chain
 AXIS_FIT = 4.0  # a branch axis at a junction is fitted over this many of its radii (at least the reach) ...
 BENT = 1.3  # ... or 2 or 3 times that while a quadratic explains its nodes no better than by this factor
+# a junction moves only along directions its branch axes constrain at least this share of
+# the best-fixed one (sin^2 of 10 degrees: branches all within some 10 degrees of one line
+# leave their meeting point along it to chance)
+PINNED = 0.03
 BLEND = 2.0  # a straight branch's nodes from 1 to this many reaches out of a junction are eased onto its axis
 TIP_BAND = 0.5  # a tip is the middle of the points within this many radii of the shape's end
 RECENTRE = 0.5  # a chain point moves to the median centre of the slices within this many radii
@@ -346,7 +350,8 @@ def place_junctions(pos: np.ndarray, rad: np.ndarray, adj: list[set[int]]) -> tu
     four of its own radii (at least 2R) out, where slices are reliable; the junction goes to the least-squares
     intersection of those lines, weighted by radius squared (a thick branch is the surer
     and constrains across its axis: legs hanging from a torso fix the hip along the
-    spine, the spine fixes its height; a thin tail barely pulls)."""
+    spine, the spine fixes its height; a thin tail barely pulls). Along a direction the
+    axes hardly constrain (PINNED) the junction keeps its place."""
     reach: dict[int, float] = {}
     axes: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
     for j in range(len(adj)):
@@ -369,9 +374,14 @@ def place_junctions(pos: np.ndarray, rad: np.ndarray, adj: list[set[int]]) -> tu
             a += w * m
             b += w * (m @ c)
             lines[(j, path[1])] = (c, d, w, long)
-        if len(lines) < 3 or np.linalg.cond(a) > 1e6:  # two axes alone meet anywhere along a bend
+        if len(lines) < 3:  # two axes alone meet anywhere along a bend
             continue
-        x = np.linalg.solve(a, b)
+        # only where the axes fix it: along a direction they hardly constrain (branches
+        # nearly parallel to it: a standing figure's legs and spine, all upright) their
+        # meeting point is a guess, so there the junction stays where its slices put it
+        value, vector = np.linalg.eigh(a)
+        fixed = value >= PINNED * value.max()
+        x = pos[j] + vector[:, fixed] @ ((vector[:, fixed].T @ (b - a @ pos[j])) / value[fixed])
         # the axes must really meet there: spurious junctions between the turns of a coil
         # have axes that pass each other far apart
         miss = sum(w * float(np.sum(((np.eye(3) - np.outer(d, d)) @ (x - c)) ** 2)) for c, d, w, _ in lines.values())

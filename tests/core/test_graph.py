@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from slice_rig.core.graph import (TRIM, TRIM_MIN, _from_an_end, _join_axis, _long_bridges, _straight_axis,
-                                  _through_scan, _unreliable_end, collapse_junctions, prune_twigs)
+                                  _through_scan, _unreliable_end, collapse_junctions, place_junctions, prune_twigs)
 from slice_rig.core.neighbours import Grid
 
 R = 0.05  # tube radius
@@ -197,3 +197,22 @@ def test_a_fork_is_a_joint_of_its_own_at_its_own_size_from_a_thick_junction():
                                  (-1, (1, 0, 1), 10.0, fork_r), (-2, (-1, 0, 1), 10.0, fork_r)])
         collapse_junctions(pos, rad, adj, 2.0)
         assert sum(len(a) >= 3 for a in adj) == joints, fork_r
+
+
+def test_a_junction_moves_only_where_its_branch_axes_fix_it():
+    """A dog's hip, its scattered centre sagged 0.6 down and 0.7 back: legs hanging from
+    a horizontal spine fix it both ways, back onto the spine above the legs. A standing
+    figure's hip: the spine up and the legs down, converging by 15 degrees (their axes
+    cross 3.7 below, in the air between the thighs): along the upright the axes hardly
+    constrain it, so it stays where its slices put it and only moves across."""
+    pos, rad, adj = _chains([(0, (1, 0, 0), 10.0, 2.0), (0, (-1, 0, 0), 10.0, 2.0),
+                             (0, (0, 0.2, -1), 8.0, 0.8), (0, (0, -0.2, -1), 8.0, 0.8)])
+    pos[0] = (0.7, 0.0, -0.6)
+    place_junctions(pos, rad, adj)
+    assert np.linalg.norm(pos[0]) < 0.05, pos[0]
+    tilt = np.tan(np.radians(15.0))
+    pos, rad, adj = _chains([(0, (0, 0, 1), 10.0, 2.0), (0, (1, 0, 0), 1.0, 1.0), (-1, (-tilt, 0, -1), 10.0, 1.0),
+                             (0, (-1, 0, 0), 1.0, 1.0), (-1, (tilt, 0, -1), 10.0, 1.0)])
+    pos[0] = (0.3, 0.0, 0.0)
+    place_junctions(pos, rad, adj)
+    assert abs(pos[0][2]) < 0.05 and abs(pos[0][0]) < 0.05, pos[0]
