@@ -14,10 +14,11 @@ the chains (core/bones.py):
   head's when it leaves from the upper limb junction, or rises from the only one); else
   the arms' end when the body has arms and legs; else the thicker end (a head is thicker
   than a tail);
-- the body's forward axis points from the tail's end to the head's, and its left is
-  up x forward (Blender's convention: a figure facing -Y has its left at +X), so .L/.R
-  name the body's own sides; with two or more leg pairs the front ones are leg_fore, the
-  back ones leg_hind;
+- the body's forward axis points from the tail's end to the head's (an upright body's,
+  which its topology does not tell: where its feet point, if the skeleton has feet), and
+  its left is up x forward (Blender's convention: a figure facing -Y has its left at +X),
+  so .L/.R name the body's own sides; with two or more leg pairs the front ones are
+  leg_fore, the back ones leg_hind;
 - anything else (no mirror plane, chains off the plane, a plant, a neuron) is a branch:
   the fallback that always applies.
 """
@@ -33,6 +34,9 @@ GROUND = 0.15  # a limb ends on the ground within this share of the skeleton's h
 # (core/bones.MIRROR_TOLERANCE = 1 mean radius): within half a radius of the plane on average
 IN_PLANE = 0.5
 LOOSE = 2.0  # legs in a stride (see _pair_loose) pair if their lengths are within this factor
+# a foot: a leg's end within one of its radii of the leg's lowest point, reaching at least
+# FOOT of its radii forward along the ground (a leg that ends straight down reaches none)
+FOOT = 1.5
 _UP = np.array([0.0, 0.0, 1.0])
 
 
@@ -91,6 +95,8 @@ def label_chains(chains: list[Chain], pair: list[int], mirror: tuple[np.ndarray,
 
     line = _body_line(chains, midline) if mirror is not None else []
     forward = _label_body(chains, line, limb_roots, kind) if line else None
+    if forward is None and mirror is not None:
+        forward = _feet_forward(chains, limb_roots, kind, mirror[0])
 
     side = _sides(chains, pair, mirror, forward)
     _fore_hind(chains, pair, limb_roots, kind, forward)
@@ -223,6 +229,31 @@ def _label_body(chains: list[Chain], line: list[int], limb_roots: list[int], kin
     forward = forward - (forward @ _UP) * _UP
     if upright or np.linalg.norm(forward) < 1e-9:
         return None  # an upright body's front is not in its topology
+    return forward / np.linalg.norm(forward)
+
+
+def _feet_forward(chains: list[Chain], limb_roots: list[int], kind: list[str], normal: np.ndarray) -> np.ndarray | None:
+    """Where the feet point, when a body's topology gives no front (an upright figure):
+    the legs that end in a foot (FOOT; the skeleton may miss one) point the same way
+    (within 45 degrees of each other), along the body rather than across it; else None."""
+    lateral = normal - (normal @ _UP) * _UP
+    lateral = lateral / max(float(np.linalg.norm(lateral)), 1e-300)
+    feet = []
+    for r in (r for r in limb_roots if kind[r] == "leg"):
+        p, rad = chains[r].points, chains[r].mean_radius
+        low = np.flatnonzero(p[:, 2] <= p[:, 2].min() + rad)
+        step = p[-1] - p[low[0]]  # from where the leg comes down to the ground to its end
+        step = step - (step @ _UP) * _UP
+        if np.linalg.norm(step) >= FOOT * rad:
+            feet.append(step / np.linalg.norm(step))
+    if not feet:
+        return None
+    mean = np.mean(feet, axis=0)
+    if min(float(f @ mean) for f in feet) < np.cos(np.radians(22.5)) * np.linalg.norm(mean):
+        return None  # (every foot within 22.5 degrees of their mean: two within 45 of each other)
+    forward = mean - (mean @ lateral) * lateral
+    if np.linalg.norm(forward) < np.cos(np.radians(45.0)) * np.linalg.norm(mean):
+        return None  # the feet point sideways: no front to read
     return forward / np.linalg.norm(forward)
 
 

@@ -236,6 +236,22 @@ def test_a_standing_figure_gets_legs_in_a_stride_arms_spine_and_head():
     assert tips["neck"][2] > 1.7  # the head is the top
 
 
+def test_a_standing_figure_faces_where_its_feet_point():
+    """Its topology gives an upright figure no front: its feet do. Feet pointing +y: the
+    figure faces +y, so its left leg and arm are at -x; pointing -y, at +x."""
+    for toe in (0.2, -0.2):
+        b = skeleton_to_bones(*_stick_figure([
+            ((0, 0, 1.0), (0, 0, 1.45), 0.12), ((0, 0, 1.45), (0, 0, 1.75), 0.09),
+            ((0, 0, 1.45), (0.45, 0.0, 1.0), 0.05), ((0, 0, 1.45), (-0.45, 0.0, 1.0), 0.05),
+            ((0, 0, 1.0), (0.12, 0, 0.05), 0.07), ((0.12, 0, 0.05), (0.12, toe, 0.0), 0.05),
+            ((0, 0, 1.0), (-0.12, 0, 0.05), 0.07), ((-0.12, 0, 0.05), (-0.12, toe, 0.0), 0.05)]))
+        check_structure(b)
+        tips = _chain_tips(b)
+        left = -np.sign(toe)  # up x forward: +y forward puts the left at -x
+        assert tips["leg.L"][0] * left > 0 > tips["leg.R"][0] * left, (toe, tips["leg.L"])
+        assert tips["arm.L"][0] * left > 0 > tips["arm.R"][0] * left, toe
+
+
 def test_a_sitting_up_figure_whose_trunk_hangs_from_its_head_has_a_head_not_a_tail():
     """An elephant sitting up (its skeleton's legs and arms from one junction): the neck
     rises to the head, whose trunk hangs down in front, below the head's junction. Its

@@ -372,15 +372,19 @@ def test_a_deep_torso_whose_slices_do_not_close_is_no_tangle():
 _Y_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])  # a y-up file's frame to z-up
 
 
-@pytest.mark.parametrize("name, up, facing, expect", [
-    ("quadruped (sample)", "z", (1, 0, 0), {"leg_fore.L", "leg_fore.R", "leg_hind.L", "leg_hind.R", "spine", "neck", "tail"}),
-    ("wolf.obj", "z", (0, -1, 0), {"leg_fore.L", "leg_fore.R", "leg_hind.L", "leg_hind.R", "spine", "neck", "tail"}),
-    ("horse1.off", "y", (0, -1, 0), {"leg_fore.L", "leg_fore.R", "leg_hind.L", "leg_hind.R", "spine", "neck", "tail"}),
-    ("RiggedFigure.glb", "y", (0, -1, 0), {"leg.L", "leg.R", "arm.L", "arm.R", "neck"}),
+@pytest.mark.parametrize("name, up, turn, facing, expect", [
+    ("quadruped (sample)", "z", 0, (1, 0, 0), {"leg_fore.L", "leg_fore.R", "leg_hind.L", "leg_hind.R", "spine", "neck", "tail"}),
+    ("wolf.obj", "z", 0, (0, -1, 0), {"leg_fore.L", "leg_fore.R", "leg_hind.L", "leg_hind.R", "spine", "neck", "tail"}),
+    ("horse1.off", "y", 0, (0, -1, 0), {"leg_fore.L", "leg_fore.R", "leg_hind.L", "leg_hind.R", "spine", "neck", "tail"}),
+    ("RiggedFigure.glb", "y", 0, (0, -1, 0), {"leg.L", "leg.R", "arm.L", "arm.R", "neck"}),
+    ("RiggedFigure.glb", "y", 180, (0, 1, 0), {"leg.L", "leg.R", "arm.L", "arm.R", "neck"}),
+    ("RiggedFigure.glb", "y", 90, (1, 0, 0), {"leg.L", "leg.R", "arm.L", "arm.R", "neck"}),
 ])
-def test_real_scans_chains_are_legs_arms_spine_head_and_tail_on_the_right_side(name, up, facing, expect):
+def test_real_scans_chains_are_legs_arms_spine_head_and_tail_on_the_right_side(name, up, turn, facing, expect):
     """Extracted, then named: each leg (and arm) on the body's own side (its left is
-    up x forward), fore legs nearer the head than hind legs."""
+    up x forward), fore legs nearer the head than hind legs. A standing figure's front
+    is where its feet point: turned about the vertical (`turn` degrees) to face +y or +x,
+    its left is still its left."""
     from slice_rig.core.bones import skeleton_to_bones
     from slice_rig.core.samples import quadruped_cloud
 
@@ -390,7 +394,9 @@ def test_real_scans_chains_are_legs_arms_spine_head_and_tail_on_the_right_side(n
         if not DATA.is_dir():
             pytest.skip(f"{DATA} not found (third-party shapes, never in the repo)")
         scan = read_scan(DATA / name)
-        points, faces = scan.points @ (_Y_UP.T if up == "y" else np.eye(3)), scan.faces
+        a = np.radians(turn)
+        about_z = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+        points, faces = scan.points @ (_Y_UP.T if up == "y" else np.eye(3)) @ about_z.T, scan.faces
     sk = extract_skeleton(points, faces=faces)
     b = skeleton_to_bones(sk.nodes, sk.edges, sk.radius)
     tips = {}
