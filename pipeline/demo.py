@@ -158,22 +158,37 @@ def load_scan(bpy, path: str | None, n_points: int, external: bool = False, up: 
     else:  # the file's own axes, turned below
         importer = {"ply": bpy.ops.wm.ply_import, "obj": bpy.ops.wm.obj_import, "stl": bpy.ops.wm.stl_import}[kind]
         importer(filepath=str(p), forward_axis="Y", up_axis="Z")
-    meshes = [o for o in bpy.context.scene.objects if o.type == "MESH"]
+    # the scan's meshes, not an imported rig's bone shapes (the glTF importer's Icosphere)
+    shapes = {pb.custom_shape for o in bpy.context.scene.objects if o.type == "ARMATURE" for pb in o.pose.bones}
+    meshes = [o for o in bpy.context.scene.objects if o.type == "MESH" and o not in shapes]
     if not meshes:
         raise SliceRigError(f"{p.name} holds no mesh")
+    # a skinned mesh (a glTF character) is taken as its rig poses it, as Slice Rig's reader
+    # takes it (its own vertices are the bind pose, which may lie on its back)
+    for o in bpy.context.scene.objects:
+        if o.type == "ARMATURE":
+            o.animation_data_clear()
+    bpy.context.view_layer.update()
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    world = {o.name: o.matrix_world.copy() for o in meshes}  # before its parents go
+    for o in meshes:
+        if any(mod.type == "ARMATURE" and mod.object is not None for mod in o.modifiers):
+            for mod in [m for m in o.modifiers if m.type != "ARMATURE"]:
+                o.modifiers.remove(mod)
+            bpy.context.view_layer.update()
+            o.data = bpy.data.meshes.new_from_object(o.evaluated_get(depsgraph))
     for o in list(bpy.context.scene.objects):  # an imported rig or empties would get in the way
-        if o.type != "MESH":
+        if o not in meshes:
             bpy.data.objects.remove(o)
     bpy.context.view_layer.update()  # else view_layer.objects still lists the removed ones as None
     from mathutils import Matrix
 
     turn = Matrix(rotation.tolist()).to_4x4()
     for o in meshes:
-        world = o.matrix_world.copy()
         o.parent = None
         if o.data.users > 1:  # an instanced mesh: each object gets its own copy to transform
             o.data = o.data.copy()
-        o.data.transform(turn @ world)  # into the mesh data: the object at the identity
+        o.data.transform(turn @ world[o.name])  # into the mesh data: the object at the identity
         o.matrix_world = Matrix.Identity(4)
         for mod in list(o.modifiers):
             o.modifiers.remove(mod)

@@ -280,6 +280,24 @@ def test_a_mesh_without_normals_exports_smooth_with_its_vertices_shared(addon, t
     assert positions["count"] == len(co), f"{positions['count']} exported vertices for {len(co)}"
 
 
+def test_a_skinned_gltf_comes_in_standing_as_its_rig_poses_it():
+    """RiggedFigure.glb: a skinned mesh whose own vertices are the bind pose (a T-pose,
+    lying along -Y once its armature is gone). It comes in as its rig poses it, standing
+    1.47 tall along +Z with its arms down, vertex for vertex within 2.5 cm (of 1.47 m) of
+    what Slice Rig's own reader gives (the glTF importer's pose is its animation's)."""
+    from slice_rig.core.pointio import read_scan
+
+    path = Path(__file__).resolve().parents[3] / "shared" / "data" / "RiggedFigure.glb"
+    if not path.is_file():
+        pytest.skip(f"{path} is not here (the shared test data lives beside the repository)")
+    obj = demo.load_scan(bpy, str(path), 0)
+    scene = world_vertices(obj)
+    assert [o.type for o in bpy.context.scene.objects] == ["MESH"] and not obj.modifiers
+    assert abs(np.ptp(scene[:, 2]) - 1.47) < 0.01 and np.ptp(scene[:, 0]) < 0.6, np.ptp(scene, axis=0)
+    ours = read_scan(path).points @ demo.UP_ROTATIONS["y"].T
+    assert np.abs(scene - ours).max() < 0.025
+
+
 @pytest.mark.parametrize("up, scene_axis", [("auto", 2), ("y", 2), ("z", 1)])
 def test_the_up_axis_turns_the_scene_and_the_json_stays_in_the_files_frame(tmp_path, up, scene_axis):
     """A y-up OBJ (the format's convention) of a tube standing along the file's +y: with
