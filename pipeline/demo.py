@@ -168,15 +168,15 @@ def load_scan(bpy, path: str | None, n_points: int, external: bool = False, up: 
     for o in bpy.context.scene.objects:
         if o.type == "ARMATURE":
             o.animation_data_clear()
+    skinned = [o for o in meshes if any(mod.type == "ARMATURE" and mod.object is not None for mod in o.modifiers)]
+    for o in skinned:
+        for mod in [m for m in o.modifiers if m.type != "ARMATURE"]:
+            o.modifiers.remove(mod)
     bpy.context.view_layer.update()
     depsgraph = bpy.context.evaluated_depsgraph_get()
-    world = {o.name: o.matrix_world.copy() for o in meshes}  # before its parents go
-    for o in meshes:
-        if any(mod.type == "ARMATURE" and mod.object is not None for mod in o.modifiers):
-            for mod in [m for m in o.modifiers if m.type != "ARMATURE"]:
-                o.modifiers.remove(mod)
-            bpy.context.view_layer.update()
-            o.data = bpy.data.meshes.new_from_object(o.evaluated_get(depsgraph))
+    for o in skinned:
+        o.data = bpy.data.meshes.new_from_object(o.evaluated_get(depsgraph))
+    world = {o: o.matrix_world.copy() for o in meshes}  # before its parents go
     for o in list(bpy.context.scene.objects):  # an imported rig or empties would get in the way
         if o not in meshes:
             bpy.data.objects.remove(o)
@@ -188,7 +188,7 @@ def load_scan(bpy, path: str | None, n_points: int, external: bool = False, up: 
         o.parent = None
         if o.data.users > 1:  # an instanced mesh: each object gets its own copy to transform
             o.data = o.data.copy()
-        o.data.transform(turn @ world[o.name])  # into the mesh data: the object at the identity
+        o.data.transform(turn @ world[o])  # into the mesh data: the object at the identity
         o.matrix_world = Matrix.Identity(4)
         for mod in list(o.modifiers):
             o.modifiers.remove(mod)

@@ -284,7 +284,7 @@ def test_a_skinned_gltf_comes_in_standing_as_its_rig_poses_it():
     """RiggedFigure.glb: a skinned mesh whose own vertices are the bind pose (a T-pose,
     lying along -Y once its armature is gone). It comes in as its rig poses it, standing
     1.47 tall along +Z with its arms down, vertex for vertex within 2.5 cm (of 1.47 m) of
-    what Slice Rig's own reader gives (the glTF importer's pose is its animation's)."""
+    what Slice Rig's own reader gives."""
     from slice_rig.core.pointio import read_scan
 
     path = Path(__file__).resolve().parents[3] / "shared" / "data" / "RiggedFigure.glb"
