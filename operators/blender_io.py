@@ -75,6 +75,25 @@ def why_not_bindable(obj) -> str | None:
     return why_shared(obj)
 
 
+def why_deformed(obj) -> str | None:
+    """Why the shape of `obj` on screen is not the one Slice Rig would rig: another rig's
+    Armature modifier deforms it (a rigged character imported with its armature). Points
+    are read from the mesh's own, undeformed vertices, so the new rig would fit a shape
+    nobody sees, and the two rigs would deform the mesh one after the other."""
+    if obj.type != "MESH":
+        return None
+    ours = our_modifier(obj)
+    for mod in obj.modifiers:
+        if mod.type == "ARMATURE" and mod.object is not None and (mod.show_viewport or mod.show_render) \
+                and (ours is None or mod.name != ours.name):
+            return (f"'{obj.name}' is already deformed by the armature '{mod.object.name}' (modifier '{mod.name}'), "
+                    "and Slice Rig rigs the mesh's own undeformed vertices: the new rig would fit a shape you don't "
+                    "see and both rigs would deform the mesh. To rig the shape as shown, apply that modifier first "
+                    "(Modifier Properties > its menu > Apply); to rig the undeformed mesh, remove it or turn it off "
+                    "in the viewport and in renders; then run again")
+    return None
+
+
 def why_shared(obj) -> str | None:
     """Why the weights of `obj` cannot be written or removed on their own: its mesh is
     shared with other objects (linked duplicates, Alt+D), and vertex groups live in the mesh."""

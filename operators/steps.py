@@ -244,7 +244,11 @@ class Job:
       still there and unchanged. Any problem raises before the first write."""
 
     def __init__(self, context, objs, settings, rig: bool):
-        check = (lambda o: io.why_not_bindable(o) or io.why_not_editable(context, o)) if rig else None
+        def check(obj):
+            if rig:
+                return io.why_deformed(obj) or io.why_not_bindable(obj) or io.why_not_editable(context, obj)
+            return io.why_deformed(obj)
+
         objs, self.warnings = _usable(objs, check)
         self.params = settings.skeleton_params()
         self.params.check()

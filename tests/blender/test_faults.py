@@ -280,6 +280,32 @@ def test_a_mesh_without_normals_exports_smooth_with_its_vertices_shared(addon, t
     assert positions["count"] == len(co), f"{positions['count']} exported vertices for {len(co)}"
 
 
+def test_a_mesh_another_rig_deforms_is_refused_until_that_modifier_is_applied_or_off(addon):
+    """A rigged character imported with its armature: its mesh's own vertices are not the
+    shape on screen. Rigging them would fit a shape nobody sees and deform the mesh twice,
+    so it is refused, saying how to go on; applied or switched off, it rigs. Slice Rig's
+    own Armature modifier never counts (rigging again after binding)."""
+    obj = sample_object("tube", 2000)
+    rig = bpy.data.objects.new("their_rig", bpy.data.armatures.new("their_rig"))
+    bpy.context.scene.collection.objects.link(rig)
+    mod = obj.modifiers.new("Armature", "ARMATURE")
+    mod.object = rig
+    select_only(obj)
+    for op in ("auto", "extract"):
+        refused(op, "already deformed by the armature 'their_rig' \\(modifier 'Armature'\\).*apply that modifier")
+    mod.show_viewport = False  # still deforms the renders
+    refused("auto", "already deformed by the armature 'their_rig'")
+    mod.show_render = False
+    assert bpy.ops.object.slice_rig_auto() == {"FINISHED"}
+    assert bpy.ops.object.slice_rig_auto() == {"FINISHED"}  # bound: our own modifier is no other rig's
+    assert bpy.ops.object.slice_rig_remove() == {"FINISHED"}
+    mod.show_viewport = mod.show_render = True
+    select_only(obj)
+    assert bpy.ops.object.modifier_apply(modifier="Armature") == {"FINISHED"}
+    assert bpy.ops.object.slice_rig_auto() == {"FINISHED"}
+    assert [m.type for m in obj.modifiers] == ["ARMATURE"] and obj.modifiers[0].object != rig
+
+
 def test_a_skinned_gltf_comes_in_standing_as_its_rig_poses_it():
     """RiggedFigure.glb: a skinned mesh whose own vertices are the bind pose (a T-pose,
     lying along -Y once its armature is gone). It comes in as its rig poses it, standing
