@@ -14,7 +14,9 @@ stages can rely on:
 - a mesh's triangles sampled uniformly by area, SAMPLES_PER_EDGE points along a typical
   edge, so every cross-section holds a ring of points whatever the tessellation;
 - isolated points dropped: a point with fewer than OUTLIER_K others within some OUTLIER
-  point spacings belongs to no surface.
+  point spacings belongs to no surface; first of all those that lie apart from the rest by
+  more than the scan is wide (a stray return kilometres off), which would otherwise set
+  the bounding box the scan is measured by.
 
 Every input point keeps a place (`of_input`): its merged copy, or for a dropped outlier
 the nearest kept point, so binding still weights every original vertex.
@@ -37,6 +39,7 @@ SAMPLES_PER_EDGE = 3.0  # surface samples per typical (median) mesh edge length
 MESH_SAMPLES = (20_000, 300_000)  # least and most surface samples of a mesh
 OUTLIER_K = 4  # a point with fewer others than this ...
 OUTLIER = 10.0  # ... in the 3 x 3 x 3 cells of this many spacings around it is isolated
+FAR_SHARE = 0.01  # a group of under this share of the points, set apart by more than the scan is wide, is stray
 
 
 @dataclass(frozen=True, eq=False)
@@ -56,6 +59,22 @@ class Conditioned:
 
 def condition(points: np.ndarray, faces: np.ndarray | None, rng: np.random.Generator) -> Conditioned:
     """The conditioned cloud of checked, finite points (N,3) and optional triangles (F,3)."""
+    far = _far_apart(points)
+    if far.any():
+        # conditioned without them (and without the triangles they span); each stands as
+        # the input point nearest it
+        keep = np.flatnonzero(~far)
+        new_id = np.full(len(points), -1, np.int64)
+        new_id[keep] = np.arange(len(keep))
+        if faces is not None and len(faces):
+            tri = new_id[np.asarray(faces, np.int64)]
+            faces = tri[np.all(tri >= 0, axis=1)]
+        inner = condition(points[keep], faces, rng)
+        of_input = np.empty(len(points), np.int64)
+        of_input[keep] = inner.of_input
+        of_input[far] = inner.of_input[_nearest(points[keep], points[far])]
+        return Conditioned(inner.points, of_input, inner.offset, inner.scale, inner.merged,
+                           inner.outliers + int(far.sum()), inner.samples, inner.smoothed)
     lo, hi = points.min(axis=0), points.max(axis=0)
     offset = 0.5 * (lo + hi)
     extent = hi - lo
@@ -102,6 +121,42 @@ def condition(points: np.ndarray, faces: np.ndarray | None, rng: np.random.Gener
         samples = _surface_samples(surface, faces, rng)
     cloud = np.vstack([unique, samples]) if len(samples) else unique
     return Conditioned(cloud, of_input, offset, scale, len(points) - len(first), outliers, len(samples), smoothed)
+
+
+def _far_apart(points: np.ndarray) -> np.ndarray:
+    """Which points lie apart from the rest, along some axis, by more than the bulk of the
+    scan is wide (its 5th to 95th percentile), in groups of under FAR_SHARE of the points
+    (and never more than OUTLIER_K on a small scan): stray returns a scanner put far off.
+    The scan is sized by its bounding box, so they would leave the scan itself a speck in
+    every later grid."""
+    far = np.zeros(len(points), bool)
+    lo, hi = np.percentile(points, [5.0, 95.0], axis=0)
+    size = float((hi - lo).max())
+    if size <= 0.0 or (np.all(points.min(axis=0) >= lo - size) and np.all(points.max(axis=0) <= hi + size)):
+        return far  # a gap wider than `size` needs a point that far outside the bulk
+    few = max(OUTLIER_K, int(FAR_SHARE * len(points)))
+    for axis in range(3):
+        idx = np.flatnonzero(~far)
+        x = points[idx, axis]
+        order = np.argsort(x, kind="stable")
+        group = np.concatenate([[0], np.cumsum(np.diff(x[order]) > size)])
+        alone = np.bincount(group)[group] <= few
+        if alone.all():  # nothing but specks: no bulk to be apart from
+            return np.zeros(len(points), bool)
+        far[idx[order[alone]]] = True
+    return far
+
+
+def _nearest(points: np.ndarray, queries: np.ndarray) -> np.ndarray:
+    """Index of the point nearest each query, by brute force in bounded chunks (queries
+    far from the points, where a grid over the points would search empty cells)."""
+    out = np.empty(len(queries), np.int64)
+    step = max(1, 20_000_000 // max(len(points), 1))
+    for lo in range(0, len(queries), step):
+        q = queries[lo : lo + step]
+        d2 = ((q[:, None, :] - points[None, :, :]) ** 2).sum(axis=2)
+        out[lo : lo + len(q)] = d2.argmin(axis=1)
+    return out
 
 
 def _merge(rel: np.ndarray, shift: float) -> tuple[np.ndarray, np.ndarray]:

@@ -94,12 +94,30 @@ def validate_points(points: np.ndarray, faces: np.ndarray | None = None) -> np.n
     if bad.any():
         raise SliceRigError(f"{int(bad.sum())} of {len(p)} points have NaN or infinite coordinates. "
                             "Remove them (e.g. Mesh > Clean Up) and try again.")
-    if faces is not None and len(faces) and len(p) >= 4:
-        return p
+    if faces is not None and len(faces):
+        _check_faces(faces, len(p))
+        if len(p) >= 4:
+            return p
     if len(p) < MIN_POINTS:
         raise SliceRigError(f"Only {len(p)} points: the cutting planes need at least {MIN_POINTS}. "
                             "Use a denser scan or subdivide the mesh.")
     return p
+
+
+def _check_faces(faces, n: int) -> None:
+    """Triangles (F,3) of whole-number indices of the `n` points, or SliceRigError."""
+    f = np.asarray(faces)
+    if f.ndim != 2 or f.shape[1] != 3:
+        raise SliceRigError(f"Faces must be an (F, 3) array of vertex indices, one triangle per row; got shape "
+                            f"{f.shape}. Triangulate the mesh first.")
+    if not np.issubdtype(f.dtype, np.integer):
+        if not (np.issubdtype(f.dtype, np.number) and np.all(np.isfinite(f)) and np.all(f == np.round(f))):
+            raise SliceRigError(f"Faces must hold whole-number vertex indices; got {f.dtype} values such as "
+                                f"{f.ravel()[0]!r}.")
+    low, high = f.min(), f.max()
+    if low < 0 or high >= n:
+        raise SliceRigError(f"Faces refer to vertex {int(low if low < 0 else high)}, but there are {n} points "
+                            f"(indices 0 to {n - 1}): the faces belong to another vertex list.")
 
 
 def _check_solid(p: np.ndarray) -> None:

@@ -129,6 +129,31 @@ def test_absurd_but_finite_scales_give_the_same_tube(tube, scale):
     np.testing.assert_allclose(sk.nodes[:, 2].max() / scale, base.nodes[:, 2].max(), rtol=0.02)
 
 
+@pytest.mark.parametrize("far", [[[1e6, 0.0, 0.0]], [[0.0, 1e12, 0.0]], [[1e3, 0, 0], [1e3, 1, 0], [-1e3, 5, 5]]])
+def test_stray_points_far_off_leave_the_skeleton_as_it_is_and_keep_a_bone(tube, far):
+    """A scanner's stray returns far from the scan (a thousand to a trillion times its size)
+    used to set the box the scan is measured by, leaving it a speck: a crash. Now they are
+    outliers, the skeleton is the one without them, and each is weighted as the scan's
+    point nearest it."""
+    base = extract_skeleton(tube, seed=0)
+    sk = extract_skeleton(np.vstack([tube, far]), seed=0)
+    assert sk.meta["outliers"] == len(far)
+    np.testing.assert_allclose(sk.nodes, base.nodes, atol=1e-9)
+    nearest = np.argmin(((np.asarray(far)[:, None, :] - tube[None]) ** 2).sum(axis=2), axis=1)
+    assert np.array_equal(sk.point_group[len(tube):], sk.point_group[nearest])  # weighted as that point
+
+
+@pytest.mark.parametrize("faces, problem", [
+    ([[0, 1, 99999]], "refer to vertex 99999, but there are 4000 points"),
+    ([[0, 1, -1]], "refer to vertex -1"),
+    ([[0, 1]], r"\(F, 3\) array"),
+    ([[0.5, 1, 2]], "whole-number vertex indices"),
+])
+def test_faces_that_do_not_fit_the_points_are_refused_by_name(tube, faces, problem):
+    with pytest.raises(SliceRigError, match=problem):
+        extract_skeleton(tube, faces=np.array(faces))
+
+
 def test_a_cube_and_a_sphere_are_refused_not_rigged():
     rng = np.random.default_rng(0)
     u = rng.uniform(-1, 1, (8000, 3))
