@@ -14,9 +14,10 @@ stages can rely on:
 - a mesh's triangles sampled uniformly by area, SAMPLES_PER_EDGE points along a typical
   edge, so every cross-section holds a ring of points whatever the tessellation;
 - isolated points dropped: a point with fewer than OUTLIER_K others within some OUTLIER
-  point spacings belongs to no surface; first of all those that lie apart from the rest by
-  more than the scan is wide (a stray return kilometres off), which would otherwise set
-  the bounding box the scan is measured by.
+  point spacings belongs to no surface (a corner of a mesh's triangles always does);
+  first of all those that lie apart from the rest by more than the scan is wide (a stray
+  return kilometres off), which would otherwise set the bounding box the scan is
+  measured by.
 
 Every input point keeps a place (`of_input`): its merged copy, or for a dropped outlier
 the nearest kept point, so binding still weights every original vertex.
@@ -109,6 +110,13 @@ def condition(points: np.ndarray, faces: np.ndarray | None, rng: np.random.Gener
     # the typical gap only sizes search grids: its own generator leaves `rng` as it was
     gap = sample_spacing(unique, np.random.default_rng(0))
     kept, outliers = _isolated(unique, gap)
+    if faces is not None and len(faces):
+        # a corner of a triangle lies on the surface however coarse the mesh (a box of
+        # eight vertices): only loose vertices can be strays
+        kept |= np.bincount(tri.ravel(), minlength=len(unique)) > 0
+        outliers = int(np.sum(~kept))
+    if not kept.any():  # all alone alike: none is a stray among the others
+        kept[:], outliers = True, 0
     if outliers:
         # an outlier input point stands as its nearest kept point
         new_id = np.cumsum(kept) - 1

@@ -216,10 +216,12 @@ def extract_skeleton(points: np.ndarray, normals: np.ndarray | None = None,
         raise SliceRigError("No cross-section closed around any seed and no part could be followed along its "
                             "points: the shape is not tubular at any scale the points resolve. Check that the "
                             "object is a scan of a body, limb, plant or pipe.")
-    # how much of the scan the skeleton reaches, over the input points: those within the
-    # slice skeleton's reach or on a followed thin part
+    # how much of the scan the skeleton reaches: the share of its points (of a mesh, its
+    # surface samples, which spread by area where the vertices sit at corners and details)
+    # within the slice skeleton's reach or on a followed thin part
     beyond[thin.member_idx] = False
-    coverage = 1.0 - float(np.mean(beyond[fine.of_point[cond.of_input]]))
+    measured = fine.of_point[len(cond.points) - cond.samples:] if cond.samples else fine.of_point[cond.of_input]
+    coverage = 1.0 - float(np.mean(beyond[measured]))
     if coverage < MIN_COVERAGE:
         raise SliceRigError(f"The skeleton reaches only {coverage:.0%} of the points (within a local radius and two "
                             "point spacings): "

@@ -108,6 +108,29 @@ def test_a_coarse_mesh_is_sampled_by_its_faces():
         extract_skeleton(verts)  # without its faces, 114 vertices are too few
 
 
+def test_a_low_poly_beam_rigs_along_its_length():
+    """A box of 8 vertices and 12 triangles, 1 long and 0.1 square: every vertex is a
+    corner, farther from the axis than its local radius, so judged by its vertices it
+    was refused as reaching 0 % of the scan. Judged by its surface it is a beam."""
+    box = np.array([[x, y, z] for x in (0.0, 1.0) for y in (0.0, 0.1) for z in (0.0, 0.1)])
+    faces = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+                      [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
+    sk = extract_skeleton(box, faces=faces)
+    assert (sk.junctions, sk.ends, _parts(len(sk.nodes), sk.edges)) == (0, 2, 1)
+    assert np.ptp(sk.nodes[:, 0]) > 0.95 and np.abs(sk.nodes[:, 1:] - 0.05).max() < 0.01
+    assert sk.meta["coverage"] > 0.6 and sk.meta["outliers"] == 0
+
+
+def test_a_spike_of_four_vertices_rigs_along_its_height():
+    """A triangular pyramid, 1 tall on a base 0.3 wide: each of its 4 vertices has only 3
+    others, so all of them were dropped as isolated, and then the extractor crashed (an
+    empty cloud). A triangle's corner lies on the surface: never a stray."""
+    spike = np.array([[0.0, 0.0, 0.0], [0.3, 0.0, 0.0], [0.0, 0.3, 0.0], [0.1, 0.1, 1.0]])
+    sk = extract_skeleton(spike, faces=np.array([[0, 2, 1], [0, 1, 3], [1, 2, 3], [2, 0, 3]]))
+    assert (sk.junctions, sk.ends) == (0, 2) and np.ptp(sk.nodes[:, 2]) > 0.9
+    assert sk.meta["outliers"] == 0 and len(sk.point_group) == 4
+
+
 def test_a_noisy_mesh_is_smoothed_over_its_edges():
     """Vertices pushed off a finely tessellated tube by half its radius at random (4 % of
     the diagonal): as a cloud the samples fill a volume and are refused; smoothed over the
