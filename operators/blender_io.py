@@ -77,9 +77,10 @@ def why_not_bindable(obj) -> str | None:
 
 def why_deformed(obj) -> str | None:
     """Why the shape of `obj` on screen is not the one Slice Rig would rig: another rig's
-    Armature modifier deforms it (a rigged character imported with its armature). Points
-    are read from the mesh's own, undeformed vertices, so the new rig would fit a shape
-    nobody sees, and the two rigs would deform the mesh one after the other."""
+    Armature modifier deforms it (a rigged character imported with its armature), or its
+    shape keys move its vertices. Points are read from the mesh's own vertices (its Basis),
+    so the new rig would fit a shape nobody sees, and its bones would pivot where the
+    parts are not."""
     if obj.type != "MESH":
         return None
     ours = our_modifier(obj)
@@ -91,6 +92,37 @@ def why_deformed(obj) -> str | None:
                     "see and both rigs would deform the mesh. To rig the shape as shown, apply that modifier first "
                     "(Modifier Properties > its menu > Apply); to rig the undeformed mesh, remove it or turn it off "
                     "in the viewport and in renders; then run again")
+    key = _shaping_key(obj)
+    if key is not None:
+        return (f"'{obj.name}' is shaped by its shape key '{key}', and Slice Rig rigs the mesh's own vertices (its "
+                "Basis): the rig would fit a shape you don't see. To rig the shape as shown, apply the keys first "
+                "(Shape Keys menu > Apply All Shape Keys); to rig the Basis, set the keys to 0 or mute them; then "
+                "run again")
+    return None
+
+
+def _shaping_key(obj) -> str | None:
+    """The name of a shape key of `obj` that moves its vertices off the Basis as shown, or
+    None: a relative key with a weight, unmuted, whose positions differ from its own
+    relative key's (or the pinned one, with Shape Key Lock); any key of absolute ones."""
+    keys = obj.data.shape_keys
+    if keys is None or len(keys.key_blocks) < 2:
+        return None
+    blocks = list(keys.key_blocks)
+    if not keys.use_relative:
+        return blocks[1].name
+    pinned = obj.show_only_shape_key
+    for i, kb in enumerate(blocks):
+        if kb == keys.reference_key or kb.mute:
+            continue
+        if (kb.value == 0.0 and not pinned) or (pinned and i != obj.active_shape_key_index):
+            continue
+        a = np.empty(len(kb.data) * 3, np.float32)
+        b = np.empty_like(a)
+        kb.data.foreach_get("co", a)
+        kb.relative_key.data.foreach_get("co", b)
+        if np.any(a != b):
+            return kb.name
     return None
 
 
@@ -246,7 +278,10 @@ def store_skeleton(obj, skeleton) -> None:
         raise SliceRigError(f"'{obj.name}': too many slice memberships to store ({len(skeleton.group_idx)}); "
                             "lower Plane Points")
     group = obj.slice_rig
-    for key in _PER_POINT:
+    # removed first, never overwritten: assigning an array to an ID-property array keeps
+    # the old length (Blender 4.5 and 5.3 copy into it in place), which truncated a new
+    # skeleton of another size and crashed Blender on a longer one
+    for key in _STORED + _PER_POINT:
         if key in group:
             del group[key]
     group["fingerprint"] = fingerprint(obj)

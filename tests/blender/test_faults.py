@@ -90,6 +90,34 @@ def test_a_far_scan_read_by_slice_rig_keeps_its_shape_and_vertices_that_lost_it_
     refused("auto", "single-precision coordinates step by 1.*lost their shape")
 
 
+def test_extracting_again_after_an_edit_stores_the_new_skeleton_whole(addon):
+    """Blender keeps an ID-property array's length when another array is assigned to it:
+    Rig Selected after bending an extracted tube stored the new, longer skeleton into the
+    old one's arrays and crashed Blender. Now the rig follows the bent tube, and a shorter
+    skeleton is stored whole too."""
+    from slice_rig.operators import blender_io as io
+
+    obj = sample_object("tube", 2000)
+    select_only(obj)
+    assert bpy.ops.object.slice_rig_extract() == {"FINISHED"}
+    before = len(io.load_skeleton(obj).nodes)
+    co = world_vertices(obj)
+    bent = co + np.stack([co[:, 2] ** 2, np.zeros(len(co)), np.zeros(len(co))], axis=1)  # 1 sideways at the top
+    obj.data.vertices.foreach_set("co", bent.astype(np.float32).ravel())
+    obj.data.update()
+    assert bpy.ops.object.slice_rig_auto() == {"FINISHED"}
+    stored = io.load_skeleton(obj)
+    assert len(stored.nodes) != before and len(stored.radius) == len(stored.nodes) > stored.edges.max()
+    arm = obj.slice_rig.armature
+    tips = np.array([arm.matrix_world @ b.tail_local for b in arm.data.bones])
+    assert tips[:, 0].max() > 0.8  # the bones reach the bent top
+    obj.data.vertices.foreach_set("co", co.astype(np.float32).ravel())  # straight again: fewer nodes
+    obj.data.update()
+    assert bpy.ops.object.slice_rig_extract() == {"FINISHED"}
+    stored = io.load_skeleton(obj)
+    assert len(stored.nodes) == before and len(stored.radius) == before > stored.edges.max()
+
+
 def test_a_skeleton_gone_stale_after_editing_vertices_is_refused(addon):
     obj = sample_object("tube", 2000)
     select_only(obj)
@@ -304,6 +332,30 @@ def test_a_mesh_another_rig_deforms_is_refused_until_that_modifier_is_applied_or
     assert bpy.ops.object.modifier_apply(modifier="Armature") == {"FINISHED"}
     assert bpy.ops.object.slice_rig_auto() == {"FINISHED"}
     assert [m.type for m in obj.modifiers] == ["ARMATURE"] and obj.modifiers[0].object != rig
+
+
+def test_a_mesh_its_shape_keys_bend_is_refused_until_they_are_applied_or_off(addon):
+    """Shape keys move what is shown off the mesh's own vertices (its Basis, which is what
+    Slice Rig reads): a key with a weight is refused, saying how to go on; at 0 or muted
+    the Basis rigs; applied, the shape as shown rigs."""
+    obj = sample_object("tube", 2000)
+    obj.shape_key_add(name="Basis")
+    bent = obj.shape_key_add(name="Bent")
+    co = world_vertices(obj)
+    co[:, 0] += co[:, 2] ** 2  # the tube bent sideways
+    bent.data.foreach_set("co", co.astype(np.float32).ravel())
+    bent.value = 1.0
+    select_only(obj)
+    for op in ("auto", "extract"):
+        refused(op, "is shaped by its shape key 'Bent'.*Apply All Shape Keys")
+    bent.mute = True
+    assert bpy.ops.object.slice_rig_extract() == {"FINISHED"}
+    bent.mute, bent.value = False, 0.0
+    assert bpy.ops.object.slice_rig_extract() == {"FINISHED"}
+    bent.value = 1.0
+    assert bpy.ops.object.shape_key_remove(all=True, apply_mix=True) == {"FINISHED"}
+    assert bpy.ops.object.slice_rig_auto() == {"FINISHED"}
+    np.testing.assert_allclose(world_vertices(obj), co, atol=1e-5)  # the bent shape was rigged
 
 
 def test_a_skinned_gltf_comes_in_standing_as_its_rig_poses_it():
