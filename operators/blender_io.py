@@ -308,9 +308,12 @@ def load_skeleton(obj) -> Stored:
     if not has_skeleton(obj):
         raise SliceRigError(f"'{obj.name}' has no skeleton yet: run Extract Skeleton first")
     g = obj.slice_rig
-    then = _array(g, "matrix", np.float64).reshape(4, 4)
-    nodes = _array(g, "nodes", np.float64, 3)
-    centre = _array(g, "slice_centre", np.float64, 3)
+    try:
+        then = _array(g, "matrix", np.float64).reshape(4, 4)
+        nodes = _array(g, "nodes", np.float64, 3)
+        centre = _array(g, "slice_centre", np.float64, 3)
+    except ValueError:
+        raise _damaged(obj) from None
     radius = _array(g, "radius", np.float64)
     slice_radius = _array(g, "slice_radius", np.float64)
     now = world_matrix(obj)
@@ -324,7 +327,31 @@ def load_skeleton(obj) -> Stored:
     else:
         ptr = _array(g, "point_ptr", np.int64)
         groups = np.arange(len(ptr) - 1, dtype=np.int32), ptr, _array(g, "point_idx", np.int32)
-    return Stored(nodes, _array(g, "edges", np.int64, 2), radius, centre, slice_radius, *groups)
+    try:
+        stored = Stored(nodes, _array(g, "edges", np.int64, 2), radius, centre, slice_radius, *groups)
+    except ValueError:
+        raise _damaged(obj) from None
+    if not _whole(stored):
+        raise _damaged(obj)
+    return stored
+
+
+def _whole(s: Stored) -> bool:
+    """Whether the stored arrays agree with each other (sizes, and indices in range)."""
+    n, m, groups = len(s.nodes), len(s.slice_centre), len(s.group_ptr) - 1
+
+    def within(a, size):
+        return not len(a) or (int(a.min()) >= 0 and int(a.max()) < size)
+
+    return (len(s.radius) == n and len(s.slice_radius) == m and groups >= 0 and within(s.edges, n)
+            and int(s.group_ptr[-1]) == len(s.group_idx) and bool(np.all(np.diff(s.group_ptr) >= 0))
+            and within(s.group_idx, m) and within(s.point_group, groups))
+
+
+def _damaged(obj) -> SliceRigError:
+    return SliceRigError(f"'{obj.name}': its stored skeleton is damaged (its arrays disagree in size; an earlier "
+                         "Slice Rig wrote a second extraction into the first one's arrays): run Extract Skeleton "
+                         "again")
 
 
 def check_unchanged(obj, stored: Stored) -> None:

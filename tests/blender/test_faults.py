@@ -118,6 +118,21 @@ def test_extracting_again_after_an_edit_stores_the_new_skeleton_whole(addon):
     assert len(stored.nodes) == before and len(stored.radius) == before > stored.edges.max()
 
 
+def test_a_skeleton_stored_damaged_is_refused_until_extracted_again(addon):
+    """A .blend saved after such a second extraction holds arrays of different sizes (the
+    radii of one skeleton, the nodes of another): Build refuses it by name, and a new
+    extraction mends it."""
+    obj = sample_object("tube", 2000)
+    select_only(obj)
+    assert bpy.ops.object.slice_rig_extract() == {"FINISHED"}
+    radius = np.asarray(obj.slice_rig["radius"])
+    del obj.slice_rig["radius"]
+    obj.slice_rig["radius"] = radius[:-3]  # as the old store left it
+    refused("build", "stored skeleton is damaged .* run Extract Skeleton again")
+    assert bpy.ops.object.slice_rig_extract() == {"FINISHED"}
+    assert bpy.ops.object.slice_rig_build() == {"FINISHED"}
+
+
 def test_a_skeleton_gone_stale_after_editing_vertices_is_refused(addon):
     obj = sample_object("tube", 2000)
     select_only(obj)
