@@ -277,13 +277,11 @@ def store_skeleton(obj, skeleton) -> None:
     if len(skeleton.group_idx) >= 2**31:
         raise SliceRigError(f"'{obj.name}': too many slice memberships to store ({len(skeleton.group_idx)}); "
                             "lower Plane Points")
-    group = obj.slice_rig
     # removed first, never overwritten: assigning an array to an ID-property array keeps
     # the old length (Blender 4.5 and 5.3 copy into it in place), which truncated a new
     # skeleton of another size and crashed Blender on a longer one
-    for key in _STORED + _PER_POINT:
-        if key in group:
-            del group[key]
+    clear_skeleton(obj)
+    group = obj.slice_rig
     group["fingerprint"] = fingerprint(obj)
     group["matrix"] = world_matrix(obj).ravel()
     group["nodes"] = np.ascontiguousarray(skeleton.nodes, dtype=np.float64).ravel()
@@ -308,10 +306,11 @@ def load_skeleton(obj) -> Stored:
     if not has_skeleton(obj):
         raise SliceRigError(f"'{obj.name}' has no skeleton yet: run Extract Skeleton first")
     g = obj.slice_rig
-    try:
+    try:  # arrays whose sizes do not fit their shapes are damaged like ones that disagree
         then = _array(g, "matrix", np.float64).reshape(4, 4)
         nodes = _array(g, "nodes", np.float64, 3)
         centre = _array(g, "slice_centre", np.float64, 3)
+        edges = _array(g, "edges", np.int64, 2)
     except ValueError:
         raise _damaged(obj) from None
     radius = _array(g, "radius", np.float64)
@@ -327,10 +326,7 @@ def load_skeleton(obj) -> Stored:
     else:
         ptr = _array(g, "point_ptr", np.int64)
         groups = np.arange(len(ptr) - 1, dtype=np.int32), ptr, _array(g, "point_idx", np.int32)
-    try:
-        stored = Stored(nodes, _array(g, "edges", np.int64, 2), radius, centre, slice_radius, *groups)
-    except ValueError:
-        raise _damaged(obj) from None
+    stored = Stored(nodes, edges, radius, centre, slice_radius, *groups)
     if not _whole(stored):
         raise _damaged(obj)
     return stored
