@@ -22,8 +22,10 @@ lengths of one band (STRIP).
 
 Only points on no slice's ring and farther from the slice skeleton than COVERED of its
 local radius (plus COVERED_SPACINGS spacings) are followed; a run shorter than MIN_BANDS
-bands or than LONG times its widest piece, or with fewer than MIN_POINTS points, is no
-part, and neither is one that never gets farther than PATCH local radii from the slice
+bands or than LONG times the half-width of its widest piece (a ring's radius, half a
+strip's length across a sheet: a flap as long as it is wide, an elephant's ear, is no
+part: its bands fork all over it), or with fewer than MIN_POINTS points, is no part, and
+neither is one that never gets farther than PATCH local radii from the slice
 skeleton: a patch of the body the skeleton runs through, whose slices did not close
 (the camel's deep rump and humps: 2.5 radii out at most, followed a tangle of 21 forks
 over its surface; a run on the noisy horse, 1.9), not a part that grows out of it (a
@@ -48,7 +50,7 @@ COVERED = 1.0  # a point within this many local radii of the slice skeleton is c
 COVERED_SPACINGS = 2.0  # ... plus this many spacings
 MIN_POINTS = 12  # a run of uncovered points smaller than this is no part
 MIN_BANDS = 3  # ... and so is one shorter than this many bands
-LONG = 3.0  # ... or than this many times its widest piece's radius
+LONG = 3.0  # ... or than this many times its widest piece's half-width (see _half_width)
 PATCH = 3.0  # ... or one that stays within this many local radii of the slice skeleton
 TWIG = 2.0  # a twig shorter than this many (fork radius + band) is scatter, pruned
 CABLE = 2.5  # a part whose pieces are (nine in ten) at most this many spacings in radius is a cable ...
@@ -205,9 +207,9 @@ def follow_thin(points: np.ndarray, spacing: float, far: np.ndarray, depth: np.n
     if cable.any():
         width_of = np.where(cable[part], CABLE_BAND * spacing, width_of)
         band, piece, count, centre, rad = _bands(at, dist, width_of, u, v, spacing)
-    # a part must be longer than it is wide (its widest band piece), and hold MIN_POINTS
+    # a part must be longer than it is wide (its widest band piece across), and hold MIN_POINTS
     width = np.zeros(len(ids))
-    np.maximum.at(width, part, rad[piece])
+    np.maximum.at(width, part, np.maximum(_half_width(at, piece, centre), 0.5 * spacing)[piece])
     length = np.zeros(len(ids))
     np.maximum.at(length, part, dist)
     if cable.any():
@@ -290,13 +292,20 @@ def _cables(rad: np.ndarray, piece: np.ndarray, part: np.ndarray, spacing: float
     a wing's or a fold's bands are strips many spacings long."""
     piece_part = np.zeros(len(rad), np.int64)
     piece_part[piece] = part
-    order = np.lexsort((rad, piece_part))
-    per = np.bincount(piece_part, minlength=len(part))
+    has = np.bincount(piece_part, minlength=len(part)) > 0
+    return has & (_nine_in_ten(rad, piece_part, len(part)) <= CABLE * spacing)
+
+
+def _nine_in_ten(value: np.ndarray, group: np.ndarray, n: int) -> np.ndarray:
+    """(n,) per group 0..n-1, the value nine in ten of its members are at most (0 for an
+    empty group)."""
+    order = np.lexsort((value, group))
+    per = np.bincount(group, minlength=n)
     start = np.concatenate([[0], np.cumsum(per)[:-1]])
     has = per > 0
-    p90 = np.zeros(len(part))
-    p90[has] = rad[order[start[has] + np.floor(0.9 * (per[has] - 1)).astype(np.int64)]]
-    return has & (p90 <= CABLE * spacing)
+    out = np.zeros(n)
+    out[has] = value[order[start[has] + np.floor(0.9 * (per[has] - 1)).astype(np.int64)]]
+    return out
 
 
 def _bands(at: np.ndarray, dist: np.ndarray, width: np.ndarray, u: np.ndarray, v: np.ndarray, spacing: float):
@@ -319,6 +328,14 @@ def _pieces(at: np.ndarray, piece: np.ndarray, spacing: float):
     centre /= count[:, None]
     rad = np.bincount(piece, weights=np.linalg.norm(at - centre[piece], axis=1), minlength=n_pieces) / count
     return count, centre, np.maximum(rad, 0.5 * spacing)
+
+
+def _half_width(at: np.ndarray, piece: np.ndarray, centre: np.ndarray) -> np.ndarray:
+    """Each piece's half-width: nine in ten of its points lie within this distance of
+    its centroid. A ring's radius, as its mean distance is; half the length of a strip
+    across a sheet, twice its mean distance (which would let a flap as long as it is wide
+    pass for a part)."""
+    return _nine_in_ten(np.linalg.norm(at - centre[piece], axis=1), piece, len(centre))
 
 
 def _split_strips(at: np.ndarray, piece: np.ndarray, centre: np.ndarray, in_cable: np.ndarray, spacing: float):

@@ -318,6 +318,30 @@ def test_a_run_that_stays_near_the_slice_skeleton_is_no_part():
     assert len(follow_thin(twig, 0.004, far, near, nodes, radius).nodes) == 0
 
 
+def test_a_flap_as_wide_as_it_is_long_is_no_part():
+    """A part must be LONG times longer than half its widest band piece: a ring's radius,
+    half the width of a strip across a sheet. A flap (an elephant's ear) as long as it is
+    wide, grown from the skeleton along one edge, is no part: followed, its bands give a
+    scribble of forks over it. The same sheet four times longer (a leaf) is followed, in
+    one chain along its length."""
+    spacing = 0.004
+    rng = np.random.default_rng(0)
+    nodes, radius = np.array([[0.0, 0.0, -0.02]]), np.array([0.02])
+
+    def sheet(length):
+        x, z = np.meshgrid(np.arange(-0.1, 0.1, spacing), np.arange(0.0, length, spacing))
+        pts = np.c_[x.ravel(), np.zeros(x.size), z.ravel()] + rng.normal(scale=0.05 * spacing, size=(x.size, 3))
+        far = pts[:, 2] > 2 * spacing  # the first rows are the slice skeleton's reach: the part grows from them
+        depth = np.linalg.norm(pts - nodes[0], axis=1) / radius[0]
+        return follow_thin(pts, spacing, far, depth, nodes, radius)
+
+    assert len(sheet(0.2).nodes) == 0
+    leaf = sheet(0.8)
+    assert len(leaf.nodes) > 50 and len(leaf.attach) >= 1
+    tips = np.bincount(leaf.edges.ravel(), minlength=len(leaf.nodes)) == 1
+    assert np.ptp(leaf.nodes[tips, 2]) > 0.5, "one chain from the base to the leaf's end"
+
+
 def test_geodesic_distance_follows_the_graph():
     # a path 0-1-2-3 and a shortcut 0-3 that is longer than the path
     u, v, w = np.array([0, 1, 2, 0]), np.array([1, 2, 3, 3]), np.array([1.0, 1.0, 1.0, 5.0])
