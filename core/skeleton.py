@@ -205,9 +205,11 @@ def extract_skeleton(points: np.ndarray, normals: np.ndarray | None = None,
         tree = Tree(np.zeros((0, 3)), np.zeros((0, 2), np.int64), np.zeros(0))
     report(0.85, "following thin parts")
     check()
-    # followed on the unaveraged points: a band piece's centroid averages the noise itself
+    # followed on the unaveraged points: a band piece's centroid averages the noise itself;
+    # every point out of the tree's reach, on a slice's ring or not (a slice merged into
+    # junction scatter or on a pruned twig explains none of its points)
     beyond, depth = uncovered(fine.points, fine.spacing, tree.nodes, tree.edges, tree.radius, check)
-    thin = follow_thin(fine.points, fine.spacing, beyond & ~slices.reached[fine.base], depth, tree.nodes,
+    thin = follow_thin(fine.points, fine.spacing, beyond, depth, tree.nodes,
                        tree.radius, check)
     check()
     slice_nodes = len(tree.nodes)
@@ -274,7 +276,7 @@ def _with_thin(tree: Tree, slices: Slices, thin: ThinParts, on_base: np.ndarray)
                    np.concatenate([slices.radius, thin.radius]),
                    np.concatenate([slices.level, np.zeros(len(thin.nodes), slices.level.dtype)]),
                    np.concatenate([slices.member_ptr, m + member_ptr[1:]]),
-                   np.concatenate([slices.member_idx, pairs[:, 1]]), slices.reached))
+                   np.concatenate([slices.member_idx, pairs[:, 1]])))
 
 
 def _slices_of_groups(ptr: np.ndarray, idx: np.ndarray, n_groups: int) -> tuple[np.ndarray, np.ndarray]:

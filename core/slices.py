@@ -48,7 +48,6 @@ class Slices:
     # members among the level-0 representatives, CSR
     member_ptr: np.ndarray  # (S+1,)
     member_idx: np.ndarray  # (K,)
-    reached: np.ndarray  # (n0,) bool: the level-0 point lies on a slice's ring (else it joined one as a fallback)
 
 
 def _level_for(radius: np.ndarray, levels: list[Level]) -> np.ndarray:
@@ -196,7 +195,7 @@ def find_slices(levels: list[Level], params: SkeletonParams,
                                  exact=not noisy)
     if not accepted:  # no ring anywhere: the thin parts' following (core/thin.py) is all there is
         return Slices(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0, np.int64), np.zeros(1, np.int64),
-                      np.zeros(0, np.int64), np.zeros(len(levels[0].points), bool))
+                      np.zeros(0, np.int64))
     cuts = Cuts.join([c for _, c, _ in accepted])
     level_of = np.concatenate([np.full(len(i), lv) for i, _, lv in accepted])
     # a cross-section's farthest point is about one radius out (1.5 for an oval); far
@@ -207,8 +206,8 @@ def find_slices(levels: list[Level], params: SkeletonParams,
     # members: within a spacing of the plane, or half the slab where it is thicker
     half = np.maximum(1.0, params.thickness / 2.0) * spacing_of
     progress(0.72, "collecting slice members")
-    ptr, idx, reached = _members(levels, cuts, level_of, half, sparse_of, check)
-    return Slices(cuts.centre, cuts.normal, cuts.radius, level_of, ptr, idx, reached)
+    ptr, idx = _members(levels, cuts, level_of, half, sparse_of, check)
+    return Slices(cuts.centre, cuts.normal, cuts.radius, level_of, ptr, idx)
 
 
 def _sparse_level(levels: list[Level], k: int = 8) -> np.ndarray:
@@ -342,13 +341,12 @@ def _unbridged(levels: list[Level], rows: np.ndarray, idx: np.ndarray, check_on:
 
 
 def _members(levels: list[Level], cuts: Cuts, level_of: np.ndarray, half: np.ndarray, sparse_of: np.ndarray,
-             check: Callable[[], None]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+             check: Callable[[], None]) -> tuple[np.ndarray, np.ndarray]:
     """Level-0 points of each slice: the level-0 points each of its members (on the level
     it was cut on) stands for, within the slab (half-thickness `half`) and on the ring (no
     spokes, see SPOKE). Only the slice's connected part counts, so a plane through
     two legs gives each leg its own slice. Every point
-    ends up in at least one slice (fallback: a slice of its nearest covered neighbour);
-    the third array flags the points that lie on a slice's ring themselves."""
+    ends up in at least one slice (fallback: a slice of its nearest covered neighbour)."""
     base = levels[0]
     e1, e2 = frame(cuts.normal)
     rows_all, idx_all, sec_all, dist_all = [], [], [], []
@@ -391,4 +389,4 @@ def _members(levels: list[Level], cuts: Cuts, level_of: np.ndarray, half: np.nda
     order = np.lexsort((idx, rows))
     rows, idx = rows[order], idx[order]
     ptr = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=len(cuts.centre)))])
-    return ptr, idx, covered
+    return ptr, idx

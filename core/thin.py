@@ -20,13 +20,14 @@ link from a denser part beside it, a bundle of neuron cables) a band runs along 
 cable instead, a strip whose centroid sits beside the cable: such strips are cut into
 lengths of one band (STRIP).
 
-Only points on no slice's ring and farther from the slice skeleton than COVERED of its
-local radius (plus COVERED_SPACINGS spacings) are followed; a run shorter than MIN_BANDS
-bands or than LONG times the half-width of its widest piece (a ring's radius, half a
-strip's length across a sheet: a flap as long as it is wide, an elephant's ear, is no
-part: its bands fork all over it), or with fewer than MIN_POINTS points, is no part, and
-neither is one that never gets farther than PATCH local radii from the slice
-skeleton: a patch of the body the skeleton runs through, whose slices did not close
+Only points farther from the slice skeleton than COVERED of its local radius (plus
+COVERED_SPACINGS spacings) are followed, on a slice's ring or not (a slice the tree left
+out, in junction scatter or on a pruned twig, explains none of its points); a run
+shorter than MIN_BANDS bands or than LONG times the half-width of its widest piece (a
+ring's radius, half a strip's length across a sheet: a flap as long as it is wide, an
+elephant's ear, is no part: its bands fork all over it), or with fewer than MIN_POINTS
+points, is no part, and neither is one that never gets farther than PATCH local radii
+from the slice skeleton: a patch of the body the skeleton runs through, whose slices did not close
 (the camel's deep rump and humps: 2.5 radii out at most, followed a tangle of 21 forks
 over its surface; a run on the noisy horse, 1.9), not a part that grows out of it (a
 twig, a leaf, a finger, a cable: 3-375 radii out on the real scans; one neuron run of 46
@@ -163,7 +164,8 @@ def uncovered(points: np.ndarray, spacing: float, nodes: np.ndarray, edges: np.n
 def follow_thin(points: np.ndarray, spacing: float, far: np.ndarray, depth: np.ndarray, nodes: np.ndarray,
                 radius: np.ndarray, check=lambda: None) -> ThinParts:
     """The parts of `points` (level-0 points, sampling `spacing`) made of the points `far`
-    (on no slice's ring and out of the slice skeleton's reach, see `uncovered`: `depth`
+    (out of the slice skeleton's reach, see `uncovered`, whether or not a slice's ring
+    holds them: a slice the tree left out explains nothing; `depth`
     is each point's distance from the slice skeleton in its local radii), followed by
     geodesic bands and joined to the skeleton (nodes, radius) where they touch it.
     `check()` is called between the steps (it raises to cancel)."""
