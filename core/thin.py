@@ -28,7 +28,7 @@ ring's radius, half a strip's length across a sheet: a flap as long as it is wid
 elephant's ear, is no part: its bands fork all over it), or with fewer than MIN_POINTS
 points, is no part, and neither is one that never gets farther than PATCH local radii
 from the slice skeleton: a patch of the body the skeleton runs through, whose slices did not close
-(the camel's deep rump and humps: 2.5 radii out at most, followed a tangle of 21 forks
+(the camel's rump and humps, scanned from one side: 2.5 radii out at most, followed a tangle of 21 forks
 over its surface; a run on the noisy horse, 1.9), not a part that grows out of it (a
 twig, a leaf, a finger, a cable: 3-375 radii out on the real scans; one neuron run of 46
 points, 2.7, is dropped). Every band piece is also a slice of the
