@@ -28,6 +28,11 @@ BENT = 1.3  # ... or 2 or 3 times that while a quadratic explains its nodes no b
 # the best-fixed one (sin^2 of 10 degrees: branches all within some 10 degrees of one line
 # leave their meeting point along it to chance)
 PINNED = 0.03
+# a junction moves nowhere its nearby scan points lie more to one side (_sidedness) than
+# round its place by more than this: out of the scan (moves out of closed surfaces raised
+# it by 0.43-0.68 on the real scans, moves within the camel's open scan by 0.21-0.23)
+OUTWARD = 0.3
+MIN_AROUND = 8  # a place with fewer scan points than this around it is outside the scan
 BLEND = 2.0  # a straight branch's nodes from 1 to this many reaches out of a junction are eased onto its axis
 TIP_BAND = 0.5  # a tip is the middle of the points within this many radii of the shape's end
 RECENTRE = 0.5  # a chain point moves to the median centre of the slices within this many radii
@@ -338,7 +343,21 @@ def drop_specks(pos: np.ndarray, rad: np.ndarray, adj: list[set[int]], factor: f
                 adj[a].clear()
 
 
-def place_junctions(pos: np.ndarray, rad: np.ndarray, adj: list[set[int]]) -> tuple[dict, dict]:
+def _sidedness(x: np.ndarray, r: float, grid: Grid) -> float:
+    """How much the scan's points within `r` of `x` (`grid` holds them) lie to one side
+    of it: the length of their mean direction from it, 1 with fewer than MIN_AROUND of
+    them. Inside a closed tube they lie all round (0.0-0.45 at the junctions of the real
+    scans); a radius outside a surface, to one side (0.7-0.8); inside a scan open on one
+    side (the camel's missing flank), half way (0.35-0.65)."""
+    idx = grid.radius(x[None], r)[1]
+    if len(idx) < MIN_AROUND:
+        return 1.0
+    d = grid.points[idx] - x
+    d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
+    return float(np.linalg.norm(d.mean(axis=0)))
+
+
+def place_junctions(pos: np.ndarray, rad: np.ndarray, adj: list[set[int]], grid: Grid) -> tuple[dict, dict]:
     """Move every junction to where its branches' axes meet. Returns {junction: R}, the
     reach (the widest branch's radius) within which its chains are re-routed, and
     {(junction, first node of a branch): (point, direction, parent point, parent
@@ -351,7 +370,9 @@ def place_junctions(pos: np.ndarray, rad: np.ndarray, adj: list[set[int]]) -> tu
     intersection of those lines, weighted by radius squared (a thick branch is the surer
     and constrains across its axis: legs hanging from a torso fix the hip along the
     spine, the spine fixes its height; a thin tail barely pulls). Along a direction the
-    axes hardly constrain (PINNED) the junction keeps its place."""
+    axes hardly constrain (PINNED) the junction keeps its place, and it never moves out of
+    the scan (`grid` holds its points; see _sidedness, OUTWARD): branches that fan out from a
+    junction (curved, or leaving side by side) have axes that meet behind it, in the air."""
     reach: dict[int, float] = {}
     axes: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
     for j in range(len(adj)):
@@ -386,7 +407,8 @@ def place_junctions(pos: np.ndarray, rad: np.ndarray, adj: list[set[int]]) -> tu
         # have axes that pass each other far apart
         miss = sum(w * float(np.sum(((np.eye(3) - np.outer(d, d)) @ (x - c)) ** 2)) for c, d, w, _ in lines.values())
         miss = np.sqrt(miss / sum(w for _, _, w, _ in lines.values()))
-        if np.linalg.norm(x - pos[j]) <= 2.0 * big and miss <= 0.5 * big:
+        outward = _sidedness(x, 2.0 * big, grid) - _sidedness(pos[j], 2.0 * big, grid)
+        if np.linalg.norm(x - pos[j]) <= 2.0 * big and miss <= 0.5 * big and outward <= OUTWARD:
             pos[j] = x
             reach[j] = big
             for key, (c, d, w, long) in lines.items():
@@ -743,7 +765,7 @@ def build_tree(slice_centre: np.ndarray, slice_normal: np.ndarray, slice_radius:
     prune_twigs(pos, rad, adj, prune)
     drop_specks(pos, rad, adj)
     check()
-    reroute, axes = place_junctions(pos, rad, adj)
+    reroute, axes = place_junctions(pos, rad, adj, cgrid)
     check()
 
     # rebuild as resampled, smoothed chains; key nodes (ends, junctions) are shared

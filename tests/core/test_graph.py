@@ -178,6 +178,26 @@ def _chains(pieces, step: float = 0.25):
     return np.array(pos), np.array(rad), adj
 
 
+def _skin(pos, rad, adj, per_edge: int = 60) -> Grid:
+    """The scan around chains: rings of each node's radius round every edge, and a
+    sphere of its radius round node 0 (the junction), closing the body there."""
+    rng = np.random.default_rng(3)
+    pts = [pos[0] + rad[0] * _unit(rng.normal(size=(2000, 3)))]
+    for a in range(len(adj)):
+        for b in adj[a]:
+            if b < a:
+                continue
+            t = rng.uniform(0.0, 1.0, (per_edge, 1))
+            axis = _unit(pos[b] - pos[a])
+            side = _unit(np.cross(axis, rng.normal(size=(per_edge, 3))))
+            pts.append(pos[a] + t * (pos[b] - pos[a]) + rad[a] * side)
+    return Grid(np.vstack(pts), float(rad.min()) / 2)
+
+
+def _unit(v):
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
 def test_a_limb_stub_that_sticks_out_of_a_thick_body_is_kept_and_a_bump_is_pruned():
     """A body of radius 2 (long up and down); sideways, a stub 3 long: thin (radius 0.8)
     it reaches a radius of its own beyond the body's surface, a limb (an elephant's
@@ -207,12 +227,50 @@ def test_a_junction_moves_only_where_its_branch_axes_fix_it():
     constrain it, so it stays where its slices put it and only moves across."""
     pos, rad, adj = _chains([(0, (1, 0, 0), 10.0, 2.0), (0, (-1, 0, 0), 10.0, 2.0),
                              (0, (0, 0.2, -1), 8.0, 0.8), (0, (0, -0.2, -1), 8.0, 0.8)])
+    scan = _skin(pos, rad, adj)
     pos[0] = (0.7, 0.0, -0.6)
-    place_junctions(pos, rad, adj)
+    place_junctions(pos, rad, adj, scan)
     assert np.linalg.norm(pos[0]) < 0.05, pos[0]
     tilt = np.tan(np.radians(15.0))
     pos, rad, adj = _chains([(0, (0, 0, 1), 10.0, 2.0), (0, (1, 0, 0), 1.0, 1.0), (-1, (-tilt, 0, -1), 10.0, 1.0),
                              (0, (-1, 0, 0), 1.0, 1.0), (-1, (tilt, 0, -1), 10.0, 1.0)])
+    scan = _skin(pos, rad, adj)
     pos[0] = (0.3, 0.0, 0.0)
-    place_junctions(pos, rad, adj)
+    place_junctions(pos, rad, adj, scan)
     assert abs(pos[0][2]) < 0.05 and abs(pos[0][0]) < 0.05, pos[0]
+
+
+def test_a_junction_never_moves_out_of_the_scan_where_its_branch_axes_meet_in_the_air():
+    """Three branches (radius 1) fanning out from a rounded junction, side by side within
+    17 degrees of one another: their straight axes meet 1.5 behind the junction, out in
+    the air beyond its rounded back, so it stays where its slices put it. The same
+    branches from a junction whose scan reaches back there (a body going on behind it)
+    move it back to where the axes meet, also where the scan is open on one side (seen
+    from one side only, its lower half missing, as the camel's flank is): there every
+    place's points lie to one side, the junction's old place's as much as its new one's."""
+    apex = np.array([-1.5, 0.0, 0.0])
+    dirs = _unit(np.array([[1.0, 0.3 * np.cos(a), 0.3 * np.sin(a)] for a in (0.0, 2.1, 4.2)]))
+    pos, rad, adj = [np.zeros(3)], [1.0], [set()]
+    for d in dirs:
+        prev = 0
+        for s in np.arange(2.0, 12.0, 0.25):  # from just beyond the junction out along the axis
+            pos.append(apex + s * d)
+            rad.append(1.0)
+            adj.append({prev})
+            adj[prev].add(len(pos) - 1)
+            prev = len(pos) - 1
+    pos, rad = np.array(pos), np.array(rad)
+    for body_behind, open_side in ((False, False), (True, False), (True, True)):
+        p, a = pos.copy(), [set(n) for n in adj]
+        scan = _skin(p, rad, a)
+        if body_behind:  # a torso of radius 1.5 running on behind, along -x, in place of the rounded back
+            rng = np.random.default_rng(4)
+            x = rng.uniform(-6.0, 0.0, 6000)
+            phi = rng.uniform(0, 2 * np.pi, 6000)
+            front = scan.points[scan.points[:, 0] >= 0.0]
+            scan = Grid(np.vstack([front, np.stack([x, 1.5 * np.cos(phi), 1.5 * np.sin(phi)], axis=1)]), 0.5)
+        if open_side:
+            scan = Grid(scan.points[scan.points[:, 2] > 0.0], 0.5)
+        place_junctions(p, rad, a, scan)
+        want = apex if body_behind else np.zeros(3)
+        assert np.linalg.norm(p[0] - want) < 0.1, (body_behind, open_side, p[0])

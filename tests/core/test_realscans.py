@@ -405,10 +405,11 @@ def test_a_noisy_real_mesh_gives_its_shape_not_a_scribble():
 
 
 @needs_data
-def test_a_deep_torso_whose_slices_do_not_close_is_no_tangle():
-    """The camel's rump and humps are deeper than wide and their slices do not close; their
-    points lie out of the slice skeleton's reach but within 2.5 of its radii. Followed as
-    a thin part they drew 21 forks over the rump (25 junctions); the camel has 2 to 4."""
+def test_an_open_torso_whose_slices_do_not_close_is_no_tangle():
+    """The camel is scanned from one side (one flank is missing): its rump's and humps'
+    slices do not close; their points lie out of the slice skeleton's reach but within 2.5
+    of its radii. Followed as a thin part they drew 21 forks over the rump (25 junctions);
+    the camel has 2 to 4."""
     scan = read_scan(DATA / "camel3n.off")
     sk = extract_skeleton(scan.points, scan.normals)
     assert sk.junctions <= 4 and 5 <= sk.ends <= 7
@@ -423,6 +424,7 @@ _Y_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])  # a y-up
     ("quadruped (sample)", "z", 0, (1, 0, 0), {"leg_fore.L", "leg_fore.R", "leg_hind.L", "leg_hind.R", "spine", "neck", "tail"}),
     ("wolf.obj", "z", 0, (0, -1, 0), {"leg_fore.L", "leg_fore.R", "leg_hind.L", "leg_hind.R", "spine", "neck", "tail"}),
     ("horse1.off", "y", 0, (0, -1, 0), {"leg_fore.L", "leg_fore.R", "leg_hind.L", "leg_hind.R", "spine", "neck", "tail"}),
+    ("elephant.obj", "y", 0, (0, -1, 0), {"leg.L", "leg.R", "spine", "neck"}),
     ("RiggedFigure.glb", "y", 0, (0, -1, 0), {"leg.L", "leg.R", "arm.L", "arm.R", "neck"}),
     ("RiggedFigure.glb", "y", 180, (0, 1, 0), {"leg.L", "leg.R", "arm.L", "arm.R", "neck"}),
     ("RiggedFigure.glb", "y", 90, (1, 0, 0), {"leg.L", "leg.R", "arm.L", "arm.R", "neck"}),
