@@ -20,7 +20,7 @@ from .neighbours import Grid, csr_rows
 from .sampling import voxel_keys
 
 TRIM, TRIM_MIN = 1.0, 0.25  # radii of a chain's end dropped before its tip is extended: at most, at least
-PROTRUDE = 0.75  # a twig reaching this many of its own radii beyond its junction's radius is a part
+PROTRUDE = 0.75  # a twig reaching this many of its own radii beyond the body's radius at its junction is a part
 TIP_ANGLE = 20.0  # degrees: an end's nodes are kept where their slices and the nodes beyond keep to the chain
 AXIS_FIT = 4.0  # a branch axis at a junction is fitted over this many of its radii (at least the reach) ...
 BENT = 1.3  # ... or 2 or 3 times that while a quadratic explains its nodes no better than by this factor
@@ -264,8 +264,9 @@ def _length(pos: np.ndarray, path: list[int]) -> float:
 
 def prune_twigs(pos: np.ndarray, rad: np.ndarray, adj: list[set[int]], factor: float) -> None:
     """Remove end chains shorter than `factor` radii of the junction they hang from (unless
-    they reach PROTRUDE of their own radii beyond the junction's: a thin limb's stub on a
-    thick body, an elephant's arm), and end chains that only double another chain (every
+    they reach PROTRUDE of their own radii beyond the body's radius there, the median of
+    the other nodes within the junction's radius: a thin limb's stub on a thick body, an
+    elephant's arm), and end chains that only double another chain (every
     node of theirs within half a radius of a node of the rest: two rows of slice centres
     along one thin tube), the shortest first, until none is left."""
     grid = Grid(pos, max(float(np.median(rad)), 1e-12))
@@ -279,7 +280,12 @@ def prune_twigs(pos: np.ndarray, rad: np.ndarray, adj: list[set[int]], factor: f
             if len(adj[joint]) < 3:
                 continue  # a whole chain, not a twig
             length = _length(pos, path)
-            short = length < factor * rad[joint] and length - rad[joint] < PROTRUDE * float(np.median(rad[path[:-1]]))
+            # the body's radius there: a junction's own slices cut across the branches
+            # leaving it and come out wider than the body around it (the elephant's
+            # shoulder 0.133, the torso around it 0.107)
+            around = [n for n in grid.radius(pos[joint][None], rad[joint])[1].tolist() if adj[n] and n not in path[:-1]]
+            body = float(np.median(rad[around])) if around else float(rad[joint])
+            short = length < factor * rad[joint] and length - body < PROTRUDE * float(np.median(rad[path[:-1]]))
             if short or _doubles(pos, rad, adj, path, grid):
                 twigs.append((length, path))
         if not twigs:

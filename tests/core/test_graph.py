@@ -208,6 +208,18 @@ def test_a_limb_stub_that_sticks_out_of_a_thick_body_is_kept_and_a_bump_is_prune
         assert (len(adj[0]) == 3) == kept, stub_r
 
 
+def test_a_limb_stub_is_measured_against_the_body_not_its_wide_junction():
+    """The same body and stubs, the junction's own radius 3.5: its slices cut across the
+    stub leaving it and come out wider than the body (the elephant's shoulder, 0.133
+    where the torso around it is 0.107). The thin stub still reaches beyond the body's
+    surface and is kept; the thick one is still a bump."""
+    for stub_r, kept in ((0.8, True), (2.0, False)):
+        pos, rad, adj = _chains([(0, (0, 0, 1), 10.0, 2.0), (0, (0, 0, -1), 10.0, 2.0), (0, (1, 0, 0), 3.0, stub_r)])
+        rad[0] = 3.5
+        prune_twigs(pos, rad, adj, 1.6)
+        assert (len(adj[0]) == 3) == kept, stub_r
+
+
 def test_a_fork_is_a_joint_of_its_own_at_its_own_size_from_a_thick_junction():
     """A junction of radius 3 (a torso, long sideways) and, 4 above it, a fork into two
     branches: a thin fork (radius 1, a head's) is a joint of its own; a fork as thick as
