@@ -413,8 +413,9 @@ def place_junctions(pos: np.ndarray, rad: np.ndarray, adj: list[set[int]], grid:
         # have axes that pass each other far apart
         miss = sum(w * float(np.sum(((np.eye(3) - np.outer(d, d)) @ (x - c)) ** 2)) for c, d, w, _ in lines.values())
         miss = np.sqrt(miss / sum(w for _, _, w, _ in lines.values()))
-        outward = _sidedness(x, 2.0 * big, grid) - _sidedness(pos[j], 2.0 * big, grid)
-        if np.linalg.norm(x - pos[j]) <= 2.0 * big and miss <= 0.5 * big and outward <= OUTWARD:
+        # (the scan around both places is looked up only for a move the axes allow)
+        if (np.linalg.norm(x - pos[j]) <= 2.0 * big and miss <= 0.5 * big
+                and _sidedness(x, 2.0 * big, grid) - _sidedness(pos[j], 2.0 * big, grid) <= OUTWARD):
             pos[j] = x
             reach[j] = big
             for key, (c, d, w, long) in lines.items():
